@@ -1,0 +1,64 @@
+"""Activation functions sigma_k, beta (3.17), (3.18), (3.64) and the
+synchronization potentials P_k (3.62), (3.63).
+
+Each is an equinox module mapping a non-negative scalar s to a weight in (0, 1].
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+
+class Exponential(eqx.Module):
+    """sigma(s) = floor + (1 - floor) exp(-rate s).
+
+    With floor = 0 this is (3.64) written as e^{-rate s} (a^{-bs} with a = e,
+    b = rate). `floor` > 0 keeps the weight away from zero, the lower bound
+    Design 3 needs (3.148c).
+    """
+
+    rate: float
+    floor: float = 0.0
+
+    def __call__(self, s):
+        return self.floor + (1.0 - self.floor) * jnp.exp(-self.rate * s)
+
+
+class One(eqx.Module):
+    """beta(s) = 1 identically (D1-1, D1-3)."""
+
+    def __call__(self, s):
+        return jnp.ones_like(s)
+
+
+class QuadraticPotential(eqx.Module):
+    """P_k(z) = 1/2 (a z1^2 + a z2^2 + b z3^2) (3.62)."""
+
+    a: float
+    b: float
+
+    def __call__(self, z):
+        return 0.5 * (self.a * z[0] ** 2 + self.a * z[1] ** 2 + self.b * z[2] ** 2)
+
+    def gradient(self, z):
+        """gamma_k(z) = (dP_k/dz)^T (3.13)."""
+        return jax.grad(self.__call__)(z)
+
+
+class QuarticPotential(eqx.Module):
+    """P_k(z) = 1/2 (a z1^2 + a z2^2 + b z3^2 + a* z1^4 + a* z2^4 + b* z3^4) (3.63)."""
+
+    a: float
+    b: float
+    a4: float
+    b4: float
+
+    def __call__(self, z):
+        quad = self.a * z[0] ** 2 + self.a * z[1] ** 2 + self.b * z[2] ** 2
+        quart = self.a4 * z[0] ** 4 + self.a4 * z[1] ** 4 + self.b4 * z[2] ** 4
+        return 0.5 * (quad + quart)
+
+    def gradient(self, z):
+        return jax.grad(self.__call__)(z)

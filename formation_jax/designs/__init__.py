@@ -1,0 +1,1 @@
+"""The three formation-control designs of thesis Chapter 3."""

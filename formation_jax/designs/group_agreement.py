@@ -1,0 +1,209 @@
+"""Design 1: formation control using group agreement protocols (thesis Sec. 3.2, Table 3.1).
+
+State: eta (r, 3), nu (r, 3) of the vessels and the path variable theta ().
+
+    x_0i = eta_i - f_1i,  f_1i = R(psi_i - psi_ci(t)) l_i(t)                     (3.1)
+    z = (B^T (x) I_3) x_0  (orientation part through Algorithm 1)             (3.12), (3.33)
+    q = x_0j* - p_d(theta)  (orientation part through Algorithm 1)            (3.15)
+    v_d = sigma_1 A q + sigma_2 beta p_d^theta v_s                            (3.19)
+    theta_dot = sigma_2 beta v_s + 2 mu q^T P p_d^theta                       (3.20), (3.22)
+    f_2i = R(psi_i)^T (f_1i_dot + v_d),  zeta_i = nu_i - f_2i                  (3.8)
+    alpha_i = -R(psi_i)^T sum_k b_ik gamma_k(z_k)                            (3.11), (3.13)
+    tau_i = D_i f_2i + C_i f_2i + M_i f_2i_dot - K_di zeta_i + alpha_i          (3.9)
+
+Table 3.1 prints the control law as "C f_2i_dot + M f_2i_ddot"; the derivation
+(3.9) has C f_2i + M f_2i_dot, which is what is implemented.
+
+f_1i_dot, f_2i_dot and v_d_dot come from forward-mode autodiff along the
+trajectory; the dependence of f_2i_dot on the vessel's own yaw acceleration
+is resolved as in (3.59)-(3.61) by `resolve_acceleration`.
+
+The pieces (`guidance`, `vessel_law`, ...) are methods with explicit
+arguments so that Design 2 can run them on its virtual vessels.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ..activation import Exponential, One, QuadraticPotential
+from ..faults import NoFaults
+from ..kinematics import angle_error, rotation
+from ..paths import Path
+from ..schedules import Schedule
+from ..speed import SpeedAssignment
+from ..vessel import Vessel
+from .common import resolve_acceleration
+
+
+def _one(t):
+    return jnp.ones_like(t)
+
+
+class GroupAgreement(eqx.Module):
+    """Design 1 (Sec. 3.2). All fields are gains/scenario data (pytree leaves),
+    except `leader` (0-based index of the acting leader j*)."""
+
+    vessels: Vessel  # stacked, leading axis r
+    B: jnp.ndarray  # (r, p) incidence matrix (2.10)
+    path: Path
+    formation: Schedule  # l_i(t), shape (r, 3)
+    speed: SpeedAssignment  # v_s(theta, t), mu(theta)
+    K_d: jnp.ndarray  # (r, 3, 3)
+    A: jnp.ndarray  # (3, 3) Hurwitz
+    P: jnp.ndarray  # (3, 3), P A + A^T P = -Q < 0
+    L1: jnp.ndarray  # (3p, 3p)
+    L2: jnp.ndarray  # (3, 3)
+    potential: Any = QuadraticPotential(3000.0, 6e5)
+    sigma1: Any = Exponential(2.5)
+    sigma2: Any = Exponential(2.5)
+    beta: Any = One()
+    disturbance: jnp.ndarray = eqx.field(default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
+    faults: Any = NoFaults()
+    leader: int = eqx.field(static=True, default=0)
+
+    name: ClassVar[str] = "design1"
+    default_solver: ClassVar[str] = "Tsit5"
+
+    # ------------------------------------------------------------------ signals
+    @property
+    def r(self):
+        return self.B.shape[0]
+
+    def f1(self, eta_i, t, i):
+        """f_1i(eta_i, t) = R(psi_i - psi_ci(t)) l_i(t)  (3.1)."""
+        l_i = self.formation(t)[i]
+        return rotation(eta_i[2] - l_i[2]) @ l_i
+
+    def frp(self, eta, t):
+        """x_0i = eta_i - f_1i for all vessels (3.1), shape (r, 3)."""
+        return eta - jax.vmap(self.f1, in_axes=(0, None, 0))(eta, t, jnp.arange(self.r))
+
+    def sync_errors(self, x0):
+        """z_k = sum_i b_ik x_0i (3.12), orientation by Algorithm 1; shape (p, 3)."""
+        z = self.B.T @ x0
+        return z.at[:, 2].set(angle_error(z[:, 2], 0.0))
+
+    def path_error(self, x0_leader, theta):
+        """q = x_0j* - p_d(theta) (3.15), orientation by Algorithm 1."""
+        pd = self.path(theta)
+        q = x0_leader - pd
+        return q.at[2].set(angle_error(x0_leader[2], pd[2]))
+
+    def activations(self, z, q):
+        """(sigma_1, sigma_2, beta) of |z|_L1^2 and |q|_L2^2 (3.17)-(3.19)."""
+        zf = z.reshape(-1)
+        sz = zf @ self.L1 @ zf
+        sq = q @ self.L2 @ q
+        return self.sigma1(sz), self.sigma2(sz), self.beta(sq)
+
+    def guidance(self, eta, theta, t):
+        """Common velocity input v_d (3.19) and theta_dot (3.20), (3.22) from the vessels' poses."""
+        x0 = self.frp(eta, t)
+        z = self.sync_errors(x0)
+        q = self.path_error(x0[self.leader], theta)
+        s1, s2, b = self.activations(z, q)
+        pd1 = self.path.d1(theta)
+        vs = self.speed.v_s(theta, t)
+        v_d = s1 * (self.A @ q) + s2 * b * pd1 * vs
+        omega = -2.0 * self.speed.mu(theta) * (q @ self.P @ pd1)
+        theta_dot = s2 * b * vs - omega
+        return v_d, theta_dot
+
+    def guidance_rates(self, eta, eta_dot, theta, t):
+        """(v_d, v_d_dot, theta_dot): v_d_dot by a jvp along (eta_dot, theta_dot, 1)."""
+        _, theta_dot = self.guidance(eta, theta, t)
+        v_d, v_d_dot = jax.jvp(
+            lambda e, th, tt: self.guidance(e, th, tt)[0], (eta, theta, t), (eta_dot, theta_dot, _one(t))
+        )
+        return v_d, v_d_dot, theta_dot
+
+    def synchronization_input(self, eta, z):
+        """alpha_i = -R(psi_i)^T sum_k b_ik gamma_k(z_k) (3.11), shape (r, 3)."""
+        gam = jax.vmap(self.potential.gradient)(z)  # (p, 3)
+        force = self.B @ gam  # (r, 3), Earth frame
+        return -jnp.einsum("rji,rj->ri", jax.vmap(rotation)(eta[:, 2]), force)
+
+    def f2(self, eta_i, nu_i, v_d, t, i):
+        """f_2i = R(psi_i)^T (f_1i_dot + v_d) (Sec. 3.2.3.1); f_1i_dot by jvp."""
+        R = rotation(eta_i[2])
+        _, f1_dot = jax.jvp(lambda e, tt: self.f1(e, tt, i), (eta_i, t), (R @ nu_i, _one(t)))
+        return R.T @ (f1_dot + v_d)
+
+    def vessel_law(self, vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, t, i):
+        """Control law (3.9) for one vessel, acceleration resolved as (3.60).
+
+        Returns (tau_i, nu_dot_i (model), zeta_i).
+        """
+        R = rotation(eta_i[2])
+        f2_fn = lambda e, n, vd, tt: self.f2(e, n, vd, tt, i)  # noqa: E731
+        f2 = f2_fn(eta_i, nu_i, v_d, t)
+        zeta = nu_i - f2
+
+        def tau_fn(nu_dot):
+            _, f2_dot = jax.jvp(f2_fn, (eta_i, nu_i, v_d, t), (R @ nu_i, nu_dot, v_d_dot, _one(t)))
+            return (vessel.damping(nu_i) + vessel.coriolis(nu_i)) @ f2 + vessel.M @ f2_dot - K_d @ zeta + alpha_i
+
+        J = vessel.M @ jax.jacfwd(f2_fn, argnums=1)(eta_i, nu_i, v_d, t)
+        tau, nu_dot = resolve_acceleration(tau_fn, J, vessel, nu_i)
+        return tau, nu_dot, zeta
+
+    # ------------------------------------------------------------- closed loop
+    def evaluate(self, t, y):
+        """Every signal of the closed loop at (t, y): derivatives and diagnostics."""
+        eta, nu, theta = y["eta"], y["nu"], y["theta"]
+        Rs = jax.vmap(rotation)(eta[:, 2])
+        eta_dot = jnp.einsum("rij,rj->ri", Rs, nu)
+        x0 = self.frp(eta, t)
+        z = self.sync_errors(x0)
+        q = self.path_error(x0[self.leader], theta)
+        v_d, v_d_dot, theta_dot = self.guidance_rates(eta, eta_dot, theta, t)
+        alpha = self.synchronization_input(eta, z)
+        tau_cmd, _, zeta = jax.vmap(self.vessel_law, in_axes=(0, 0, 0, 0, None, None, 0, None, 0))(
+            self.vessels, self.K_d, eta, nu, v_d, v_d_dot, alpha, t, jnp.arange(self.r)
+        )
+        tau = self.faults.apply(t, tau_cmd, eta, nu)
+        nu_dot = jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, self.disturbance))(
+            self.vessels, eta[:, 2], nu, tau
+        )
+        s1, s2, b = self.activations(z, q)
+        V = jnp.sum(jax.vmap(self.potential)(z)) + 0.5 * jnp.sum(
+            jnp.einsum("ri,rij,rj->r", zeta, self.vessels.M, zeta)
+        )
+        V_dot_bound = -jnp.sum(jnp.einsum("ri,rij,rj->r", zeta, self.K_d, zeta))
+        return {
+            "derivative": {"eta": eta_dot, "nu": nu_dot, "theta": theta_dot},
+            "tau": tau,
+            "tau_command": tau_cmd,
+            "x0": x0,
+            "z": z,
+            "q": q,
+            "zeta": zeta,
+            "v_d": v_d,
+            "theta_dot": theta_dot,
+            "v_s": self.speed.v_s(theta, t),
+            "U_d": self.speed.U_d(t),
+            "sigma1": s1,
+            "sigma2": s2,
+            "beta": b,
+            "lyapunov": V,
+            "lyapunov_rate_bound": V_dot_bound,
+        }
+
+    def vector_field(self, t, y, args=None):
+        return self.evaluate(t, y)["derivative"]
+
+    def lyapunov(self, t, y):
+        """V_{z,zeta} of (3.44): sum_k P_k(z_k) + sum_i 1/2 zeta_i^T M_i zeta_i."""
+        return self.evaluate(t, y)["lyapunov"]
+
+    @property
+    def jump_times(self):
+        return jnp.concatenate([self.formation.times, self.speed.U_d.times, self.faults.jump_times])
+
+    def initial_state(self, eta0, nu0, theta0):
+        return {"eta": jnp.asarray(eta0, float), "nu": jnp.asarray(nu0, float), "theta": jnp.asarray(theta0, float)}

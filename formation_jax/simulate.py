@@ -1,0 +1,141 @@
+"""One diffrax solve per scenario: solver choice, tolerances, jump times, SaveAt.
+
+`solve` is pure (jit/vmap/grad pass through it); `simulate` wraps it with a
+wall-clock timer and returns a `Trajectory` with the solver statistics.
+A failed solve (max steps reached, non-finite state) does not raise: the
+trajectory carries `success = False` and the diffrax result code, so that one
+bad scenario in a batch does not take the others down.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+EXPLICIT_SOLVERS = ("Tsit5", "Dopri5", "Dopri8", "Heun", "Bosh3")
+IMPLICIT_SOLVERS = ("Kvaerno3", "Kvaerno4", "Kvaerno5")
+SOLVERS = EXPLICIT_SOLVERS + IMPLICIT_SOLVERS
+
+
+class SolverSettings(eqx.Module):
+    """How to integrate: all static, so that one compiled solve serves a batch."""
+
+    solver: str = eqx.field(static=True, default="Tsit5")
+    rtol: float = eqx.field(static=True, default=1e-8)
+    atol: float = eqx.field(static=True, default=1e-8)
+    max_steps: int = eqx.field(static=True, default=200_000)
+    dt0: float | None = eqx.field(static=True, default=None)
+    fixed_step: float | None = eqx.field(static=True, default=None)  # constant step instead of adaptive
+    newton_rtol: float = eqx.field(static=True, default=1e-6)
+    newton_atol: float = eqx.field(static=True, default=1e-6)
+    pcoeff: float = eqx.field(static=True, default=0.0)
+    icoeff: float = eqx.field(static=True, default=1.0)
+    dtmax: float | None = eqx.field(static=True, default=None)
+
+    def make_solver(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
+        cls = getattr(diffrax, self.solver)
+        if self.solver in IMPLICIT_SOLVERS:
+            return cls(root_finder=optx.Chord(rtol=self.newton_rtol, atol=self.newton_atol))
+        return cls()
+
+    def make_controller(self, jump_ts):
+        if self.fixed_step is not None:
+            return diffrax.ConstantStepSize()
+        pid = diffrax.PIDController(
+            rtol=self.rtol, atol=self.atol, pcoeff=self.pcoeff, icoeff=self.icoeff, dtmax=self.dtmax
+        )
+        if jump_ts is None or jump_ts.shape[0] == 0:
+            return pid
+        return diffrax.ClipStepSizeController(pid, jump_ts=jump_ts)
+
+
+class Trajectory(eqx.Module):
+    """Saved states at `ts` (pytree with leading time axis) and solver statistics."""
+
+    ts: jnp.ndarray
+    ys: Any
+    num_steps: jnp.ndarray
+    num_accepted_steps: jnp.ndarray
+    num_rejected_steps: jnp.ndarray
+    result_code: jnp.ndarray
+    success: jnp.ndarray
+    wall_time: Any = float("nan")
+
+
+def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, progress: bool = False) -> Trajectory:
+    """Integrate `design.vector_field` from y0 at t0 (default ts[0]) and save at `ts`. Pure."""
+    ts = jnp.asarray(ts, dtype=float)
+    t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
+    t1 = ts[-1]
+    jump_ts = design.jump_times
+    dt0 = settings.fixed_step if settings.fixed_step is not None else settings.dt0
+    meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(design.vector_field),
+        settings.make_solver(),
+        t0,
+        t1,
+        dt0,
+        y0,
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=settings.make_controller(jump_ts),
+        max_steps=settings.max_steps,
+        throw=False,
+        progress_meter=meter,
+    )
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(sol.ys)]))
+    ok = (sol.result == diffrax.RESULTS.successful) & finite
+    return Trajectory(
+        ts=ts,
+        ys=sol.ys,
+        num_steps=sol.stats["num_steps"],
+        num_accepted_steps=sol.stats["num_accepted_steps"],
+        num_rejected_steps=sol.stats["num_rejected_steps"],
+        result_code=jnp.asarray(sol.result._value),
+        success=ok,
+    )
+
+
+_solve_jit = eqx.filter_jit(solve)
+
+
+def simulate(design, y0, ts, settings: SolverSettings = SolverSettings(), progress: bool = False) -> Trajectory:
+    """jit-compiled `solve` with wall time (compilation excluded when cached) measured around it."""
+    start = _time.perf_counter()
+    traj = _solve_jit(design, y0, ts, settings, progress=progress)
+    jax.block_until_ready(traj.ys)
+    wall = _time.perf_counter() - start
+    return eqx.tree_at(lambda tr: tr.wall_time, traj, wall)
+
+
+def signals(design, traj: Trajectory) -> dict:
+    """Every diagnostic signal of `design.evaluate` at the saved times (vmapped over time)."""
+    out = _signals_jit(design, traj.ts, traj.ys)
+    out.pop("derivative", None)
+    return out
+
+
+@eqx.filter_jit
+def _signals_jit(design, ts, ys):
+    return jax.vmap(design.evaluate)(ts, ys)
+
+
+def failure_reason(traj: Trajectory) -> str:
+    """A human-readable sentence for a failed solve."""
+    code = int(np.asarray(traj.result_code))
+    if bool(np.asarray(traj.success)):
+        return ""
+    if code == int(diffrax.RESULTS.max_steps_reached._value):
+        return "the solver reached max_steps before the end time; raise simulation.max_steps or loosen the tolerances"
+    if code != 0:
+        return f"the solver stopped early (diffrax result code {code}); try tighter tolerances or an implicit solver"
+    return "the state became non-finite (NaN/inf) during the solve"

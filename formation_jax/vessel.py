@@ -1,0 +1,119 @@
+"""3-DOF vessel model (thesis eq. 2.5 / 2.9, Appendix B).
+
+    eta_dot = R(psi) nu                                   (2.5a)
+    M nu_dot + D(nu) nu + C(nu) nu = tau + R(psi)^T b      (2.5b), (2.9b)
+
+with D(nu) = D_L + D_u|u| + D_v|v| + D_r|r| (B.3) and C(nu) computed from the
+mass matrix as in (B.10).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .kinematics import rotation
+
+
+class Vessel(eqx.Module):
+    """Model matrices of one fully actuated surface vessel (all 3x3)."""
+
+    M: jnp.ndarray
+    D_L: jnp.ndarray
+    D_u: jnp.ndarray
+    D_v: jnp.ndarray
+    D_r: jnp.ndarray
+
+    def damping(self, nu):
+        """D(nu) of (B.3)."""
+        u, v, r = nu[0], nu[1], nu[2]
+        return self.D_L + self.D_u * jnp.abs(u) + self.D_v * jnp.abs(v) + self.D_r * jnp.abs(r)
+
+    def coriolis(self, nu):
+        """C(nu), skew-symmetric (2.8), from the mass matrix (B.10).
+
+        With p = M nu, C = [[0, 0, -p_2], [0, 0, p_1], [p_2, -p_1, 0]]; for the
+        mass matrix structure of Appendix B (M_12 = M_13 = 0) this is exactly (B.10).
+        """
+        p = self.M @ nu
+        z = jnp.zeros_like(p[0])
+        return jnp.array([[z, z, -p[1]], [z, z, p[0]], [p[1], -p[0], z]])
+
+    def acceleration(self, psi, nu, tau, b=None):
+        """nu_dot from (2.9b): M^-1 (tau + R(psi)^T b - C(nu) nu - D(nu) nu)."""
+        force = tau - (self.coriolis(nu) + self.damping(nu)) @ nu
+        if b is not None:
+            force = force + rotation(psi).T @ b
+        return jnp.linalg.solve(self.M, force)
+
+
+def kinematics(eta, nu):
+    """eta_dot = R(psi) nu (2.5a)."""
+    return rotation(eta[2]) @ nu
+
+
+# "MS The Waterfall", Breivik et al. (2010), thesis Appendix B (B.4)-(B.9).
+_M_R = 1e7 * np.array(
+    [
+        [0.026267070914126, 0.0, 0.0],
+        [0.0, 0.026267070914126, -0.127532446870796],
+        [0.0, -0.127532446870796, 3.632552946785921],
+    ]
+)
+_M_A = 1e7 * np.array(
+    [
+        [0.001254155924657, 0.0, 0.0],
+        [0.0, 0.050080510599731, 0.053729323885923],
+        [0.0, 0.053729323885923, 3.058410000661727],
+    ]
+)
+_D_L = 1e6 * np.array(
+    [
+        [0.000024881864101, 0.0, 0.0],
+        [0.0, 0.009865273373387, 0.001374903311471],
+        [0.0, 0.000710605692916, 2.813354837263425],
+    ]
+)
+_D_U = 1e6 * np.array(
+    [
+        [0.002375323545585, 0.0, 0.0],
+        [0.0, 0.008842970679035, 0.0],
+        [0.0, 0.111773504851143, 6.047977827568305],
+    ]
+)
+_D_V = 1e7 * np.array(
+    [
+        [0.0, 0.0, 0.0],
+        [0.0, 0.000282988598239, 0.013494819354102],
+        [0.0, 0.0, 1.188650447871845],
+    ]
+)
+_D_R = 1e8 * np.array(
+    [
+        [0.0, 0.0, 0.0],
+        [0.0, 0.009537450243184, 0.0],
+        [0.0, 0.0, 1.562879800522891],
+    ]
+)
+
+WATERFALL_MATRICES = {
+    "M": _M_R + _M_A,
+    "D_L": _D_L,
+    "D_u": _D_U,
+    "D_v": _D_V,
+    "D_r": _D_R,
+}
+
+
+def waterfall() -> Vessel:
+    """The "MS The Waterfall" model of Appendix B: M = M_R + M_A (B.2)."""
+    return Vessel(**{k: jnp.asarray(v) for k, v in WATERFALL_MATRICES.items()})
+
+
+PRESETS = {"waterfall": waterfall}
+
+
+def stack(vessels: list[Vessel]) -> Vessel:
+    """Stack r vessel models into one Vessel whose fields have a leading axis r."""
+    return Vessel(*[jnp.stack([getattr(v, f) for v in vessels]) for f in ("M", "D_L", "D_u", "D_v", "D_r")])
