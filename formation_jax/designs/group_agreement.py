@@ -186,6 +186,8 @@ class GroupAgreement(eqx.Module):
             "v_d": v_d,
             "theta_dot": theta_dot,
             "v_s": self.speed.v_s(theta, t),
+            "path_speed": theta_dot * self.path.speed_norm(theta),  # speed of p_d(theta) [m/s]
+            "p_d": self.path(theta),
             "U_d": self.speed.U_d(t),
             "sigma1": s1,
             "sigma2": s2,

@@ -1,0 +1,71 @@
+"""The edge between configs and designs: one module per design.
+
+Each module `cases.designN` provides
+    build(cfg: Section, text: str) -> Scenario      # every check of its user input
+    metrics(scenario, ds) -> dict                   # documented scalar metrics
+    figures(scenario, ds, outdir) -> list[path]     # PNG figures like the thesis's
+    summary_rows(scenario, metrics) -> list[row]    # (quantity, thesis, measured, ok)
+and `load_scenario` picks the module from the config's top-level `design` key.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..config import ConfigError, Section, load_config, load_text
+
+DESIGNS = {
+    "design1": "formation_jax.cases.design1",
+    "design2": "formation_jax.cases.design2",
+    "design3": "formation_jax.cases.design3",
+}
+
+
+@dataclass
+class Scenario:
+    """A validated case: the design module (pytree), initial state, output times, solver settings."""
+
+    design_name: str
+    case: str
+    title: str
+    design: Any
+    y0: Any
+    ts: np.ndarray
+    settings: Any
+    config_text: str = ""
+    thesis: dict = field(default_factory=dict)  # what the thesis reports for this case
+    options: dict = field(default_factory=dict)  # case-specific edge options (e.g. thresholds)
+
+    @property
+    def module(self):
+        return case_module(self.design_name)
+
+
+def case_module(design_name: str):
+    if design_name not in DESIGNS:
+        raise ConfigError(f"design = {design_name!r} is not known; expected one of {', '.join(map(repr, DESIGNS))}")
+    try:
+        return importlib.import_module(DESIGNS[design_name])
+    except ModuleNotFoundError as e:
+        raise ConfigError(f"design = {design_name!r} is not available in this version ({e})") from None
+
+
+def build_scenario(cfg: dict, text: str = "") -> Scenario:
+    """Validate a parsed config (dict) and build its Scenario."""
+    sec = Section(cfg, "")
+    name = sec.string("design", choices=tuple(DESIGNS))
+    return case_module(name).build(sec, text)
+
+
+def load_scenario(path) -> Scenario:
+    """Read, validate and build the Scenario of a TOML config file."""
+    cfg, text = load_config(path)
+    return build_scenario(cfg, text)
+
+
+def scenario_from_text(text: str) -> Scenario:
+    return build_scenario(load_text(text), text)

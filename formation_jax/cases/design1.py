@@ -1,0 +1,264 @@
+"""Design 1 at the edge: config -> GroupAgreement, metrics, figures, summary rows.
+
+Config tables (see README, 'Config format'): design, case, title, [simulation],
+[vessels], [graph], [formation] (+ [[formation.steps]]), [path], [speed]
+(+ [[speed.steps]]), [gains], [initial], optional [disturbance], [faults],
+[report].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import config as C
+from ..activation import One
+from ..designs.group_agreement import GroupAgreement
+from ..faults import Blackout, NoFaults
+from ..speed import SpeedAssignment
+from ..vessel import stack
+from . import Scenario
+
+# What the thesis reports, and the acceptance used by the tests and the summary.
+THESIS = {
+    "D1-1": {
+        "z_inf_final": ("~1e-6 (Fig. 3.7a)", 1e-5),
+        "q_inf_final": ("~1e-5 (Fig. 3.7a)", 1e-4),
+        "theta_rate_error_final": ("~1e-7 (Fig. 3.7b)", 1e-6),
+    },
+    "D1-2": {
+        "path_speed_mean_window": ("theta_dot ~ 0 for t in ~[100, 300] s (Fig. 3.9b)", 0.3),
+    },
+    "D1-3": {
+        "z_pos_inf_initial": ("large FRP position sync errors from one vessel's heading (Fig. 3.11a)", None),
+    },
+}
+
+
+def build_formation(sec, r):
+    return C.build_schedule(sec, "l", (r, 3), "steps", default_order=3, default_bandwidth=0.05)
+
+
+def build_speed(sec, path):
+    U_d = C.build_schedule(sec, "U_d", None, "steps", default_order=2, default_bandwidth=0.05)
+    if float(np.min(np.concatenate([[U_d.initial], np.cumsum(np.asarray(U_d.deltas)) + U_d.initial]))) < 0:
+        raise C.ConfigError(f"{sec.field('U_d')}: the desired speed must stay >= 0")
+    mu = sec.number("mu_gain", 1.0, positive=True)
+    sec.finish()
+    return SpeedAssignment(path=path, U_d=U_d, mu_gain=mu)
+
+
+def build_guidance_gains(g: C.Section, r: int, p: int, K_d_key: str = "K_d"):
+    """The gains of Design 1's laws (3.9), (3.19)-(3.22), validated (Table 3.1 'Parameters')."""
+    out = {}
+    out["K_d"] = C.per_vessel_matrix(g, K_d_key, r, kind="spd")
+    A = C.gain_matrix(g, "A", 3, "hurwitz")
+    if g.has("P") and g.has("Q"):
+        raise C.ConfigError(f"{g.field('P')} and {g.field('Q')} are both given; give P, or Q to compute P from A")
+    if g.has("Q"):
+        Q = C.gain_matrix(g, "Q", 3, "spd")
+        P = C.lyapunov_P(A, Q)
+    else:
+        P = C.gain_matrix(g, "P", 3, None)
+        C.check_lyapunov_pair(A, P, g.field("P"))
+    out["A"], out["P"] = A, P
+    L1 = g.raw("L1")
+    a = C._array(L1, g.field("L1"))
+    if a.shape in ((3,), (3, 3)):
+        L0 = np.diag(a) if a.ndim == 1 else a
+        C.check_psd(L0, g.field("L1"))
+        out["L1"] = np.kron(np.eye(p), L0)
+    elif a.shape in ((3 * p,), (3 * p, 3 * p)):
+        out["L1"] = np.diag(a) if a.ndim == 1 else a
+        C.check_psd(out["L1"], g.field("L1"))
+    else:
+        raise C.ConfigError(
+            f"{g.field('L1')} has shape {C._shape_str(a.shape)}; expected the 3x3 block L0 (3 numbers or 3x3) "
+            f"repeated for each of the {p} links, or the full {3 * p}x{3 * p} matrix"
+        )
+    out["L2"] = C.gain_matrix(g, "L2", 3, "psd", np.zeros((3, 3)))
+    out["potential"] = C.build_potential(g.raw("potential"), g.field("potential"))
+    out["sigma1"] = C.build_activation(g.raw("sigma1"), g.field("sigma1"))
+    out["sigma2"] = C.build_activation(g.raw("sigma2"), g.field("sigma2"))
+    out["beta"] = C.build_activation(g.raw("beta", {"kind": "one"}), g.field("beta"))
+    return out
+
+
+def build_faults(sec, r):
+    if sec is None:
+        return NoFaults()
+    bo = sec.section("blackout", None)
+    sec.finish()
+    if bo is None:
+        return NoFaults()
+    vs = bo.raw("vessels")
+    if not isinstance(vs, list) or not all(isinstance(v, int) and 1 <= v <= r for v in vs):
+        raise C.ConfigError(f"{bo.field('vessels')} = {vs!r} must list vessel numbers from 1 to {r}")
+    start = bo.number("start", nonneg=True)
+    bo.finish()
+    mask = np.zeros(r)
+    mask[[v - 1 for v in vs]] = 1.0
+    return Blackout(mask=mask, start=start)
+
+
+def build_initial(sec, r, theta_required=True):
+    eta = sec.array("eta", (r, 3))
+    nu = sec.array("nu", (r, 3), np.zeros((r, 3)))
+    theta = sec.number("theta") if theta_required else None
+    return eta, nu, theta
+
+
+def header(sec: C.Section):
+    case = sec.string("case", "custom")
+    title = sec.string("title", case)
+    return case, title
+
+
+def build(sec: C.Section, text: str = "") -> Scenario:
+    case, title = header(sec)
+    ts, settings = C.build_simulation(sec.section("simulation"), GroupAgreement.default_solver)
+    vessels = C.build_vessels(sec.section("vessels"))
+    r = len(vessels)
+    B, leader = C.build_graph(sec.section("graph"), r)
+    path = C.build_path(sec.section("path"))
+    fsec = sec.section("formation")
+    formation = build_formation(fsec, r)
+    fsec.finish()
+    speed = build_speed(sec.section("speed"), path)
+    g = sec.section("gains")
+    gains = build_guidance_gains(g, r, B.shape[1])
+    mu_extra = g.number("mu_gain", None) if g.has("mu_gain") else None
+    g.finish()
+    if mu_extra is not None:
+        raise C.ConfigError(f"{g.field('mu_gain')} belongs in [speed], not [gains]")
+    dsec = sec.section("disturbance", None)
+    b = np.zeros(3)
+    if dsec is not None:
+        b = dsec.array("b", (3,))
+        dsec.finish()
+    faults = build_faults(sec.section("faults", None), r)
+    isec = sec.section("initial")
+    eta0, nu0, theta0 = build_initial(isec, r)
+    isec.finish()
+    report = sec.section("report", None)
+    options = {"coordination_threshold": 0.1, "path_threshold": 1.0, "window": [100.0, 300.0]}
+    if report is not None:
+        options["coordination_threshold"] = report.number("coordination_threshold", 0.1, positive=True)
+        options["path_threshold"] = report.number("path_threshold", 1.0, positive=True)
+        options["window"] = report.array("window", (2,), [100.0, 300.0]).tolist()
+        report.finish()
+    sec.finish()
+    design = GroupAgreement(
+        vessels=stack(vessels),
+        B=np.asarray(B),
+        path=path,
+        formation=formation,
+        speed=speed,
+        disturbance=np.asarray(b),
+        faults=faults,
+        leader=leader,
+        **gains,
+    )
+    y0 = design.initial_state(eta0, nu0, theta0)
+    return Scenario("design1", case, title, design, y0, ts, settings, text, THESIS.get(case, {}), options)
+
+
+# ------------------------------------------------------------------ metrics
+def metrics(sc: Scenario, ds) -> dict:
+    """Documented scalar metrics (README, 'Output format')."""
+    from .. import metrics as M
+
+    t = ds.time.values
+    zinf = M.inf_norm(ds.z.values, (1, 2))
+    zpos = M.inf_norm(ds.z.values[:, :, :2], (1, 2))
+    qinf = M.inf_norm(ds.q.values, 1)
+    terr = np.abs(ds.theta_dot.values - ds.v_s.values)
+    dmin, kmin, pair = M.min_distance(ds.eta.values)
+    w0, w1 = sc.options.get("window", [100.0, 300.0])
+    win = (t >= w0) & (t <= w1)
+    out = {
+        "z_inf_final": float(zinf[-1]),
+        "z_inf_max": float(zinf.max()),
+        "z_pos_inf_initial": float(zpos[0]),
+        "q_inf_final": float(qinf[-1]),
+        "q_inf_max": float(qinf.max()),
+        "theta_rate_error_final": float(terr[-1]),
+        "coordination_time_s": M.settling_time(t, zinf, sc.options["coordination_threshold"]),
+        "path_convergence_time_s": M.settling_time(t, qinf, sc.options["path_threshold"]),
+        "min_distance_m": dmin,
+        "min_distance_time_s": float(t[kmin]),
+        "min_distance_pair": list(pair),
+        "surge_final": ds.nu.values[-1, :, 0].tolist(),
+        "U_d_final": float(ds.U_d.values[-1]),
+        "max_abs_sway": np.max(np.abs(ds.nu.values[:, :, 1]), axis=0).tolist(),
+        "path_speed_mean_window": float(np.mean(np.abs(ds.path_speed.values[win]))) if win.any() else float("nan"),
+        "window_s": [w0, w1],
+        "q_inf_at_coordination": float(np.interp(M.settling_time(t, zinf, sc.options["coordination_threshold"]), t, qinf))
+        if np.isfinite(M.settling_time(t, zinf, sc.options["coordination_threshold"]))
+        else float("nan"),
+    }
+    return out
+
+
+def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
+    """(case, quantity, thesis, measured, ok) rows for the reproduction table."""
+    rows = []
+    for key, (thesis, bound) in sc.thesis.items():
+        val = m[key]
+        ok = "" if bound is None else ("yes" if val <= bound else "NO")
+        crit = "" if bound is None else f" (<= {bound:g})"
+        rows.append((sc.case, key + crit, thesis, f"{val:.3g}", ok))
+    rows.append((sc.case, "coordination time |z|_inf < %g" % sc.options["coordination_threshold"], "", f"{m['coordination_time_s']:.0f} s", ""))
+    rows.append((sc.case, "|q|_inf when coordinated", "q still large (sync before path)", f"{m['q_inf_at_coordination']:.3g}", ""))
+    rows.append((sc.case, "surge speed of vessel 2 at end vs U_d", "follows U_d", f"{m['surge_final'][1]:.4f} vs {m['U_d_final']:.4f}", ""))
+    rows.append((sc.case, "max |sway| per vessel", "", ", ".join(f"{v:.2f}" for v in m["max_abs_sway"]), ""))
+    rows.append((sc.case, "min distance between vessels", "", f"{m['min_distance_m']:.1f} m at {m['min_distance_time_s']:.0f} s", ""))
+    return rows
+
+
+# ------------------------------------------------------------------ figures
+def path_points(path, theta):
+    import jax
+    import jax.numpy as jnp
+
+    th = np.asarray(theta)
+    span = np.linspace(th.min() - 200, th.max() + 200, 800)
+    return np.asarray(jax.vmap(path.position)(jnp.asarray(span)))
+
+
+def figures(sc: Scenario, ds, outdir) -> list[str]:
+    import matplotlib.pyplot as plt
+
+    from .. import plotting as P
+
+    t = ds.time.values
+    files = []
+    d = sc.design
+    sample = np.linspace(0, 2 * np.pi / abs(getattr(d.path, "k", 1 / 800)), 800) if hasattr(d.path, "k") else ds.theta.values
+    import jax
+
+    path_xy = np.asarray(jax.vmap(d.path.position)(np.asarray(sample)))
+    fig, ax = plt.subplots(figsize=(8, 7))
+    P.north_east(ax, ds.eta.values, path_xy=path_xy, pd=ds.p_d.values, n_ships=9)
+    ax.set_title(f"{sc.case}: north-east positions (Fig. 3.3)", fontsize=10)
+    files.append(P.save(fig, outdir / "north_east.png"))
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    P.log_series(ax, t, {"|z|_inf": np.max(np.abs(ds.z.values), axis=(1, 2)), "|q|_inf": np.max(np.abs(ds.q.values), axis=1)},
+                 title=f"{sc.case}: synchronization and path errors (Fig. 3.7a)")
+    files.append(P.save(fig, outdir / "errors.png"))
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    axes[0].plot(t, ds.theta_dot.values - ds.v_s.values, lw=1.0)
+    axes[0].set_yscale("symlog", linthresh=1e-8)
+    axes[0].set_ylabel("theta_dot - v_s")
+    axes[0].set_title(f"{sc.case}: speed assignment error (Fig. 3.7b) and theta_dot (Fig. 3.9b)", fontsize=10)
+    axes[1].plot(t, ds.theta_dot.values, lw=1.0)
+    axes[1].set_ylabel("theta_dot")
+    axes[1].set_xlabel("time [s]")
+    for a in axes:
+        a.grid(True, lw=0.3)
+    files.append(P.save(fig, outdir / "theta_rate.png"))
+
+    fig = P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: ")
+    files.append(P.save(fig, outdir / "speeds.png"))
+    return files

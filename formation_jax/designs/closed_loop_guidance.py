@@ -1,0 +1,264 @@
+"""Design 2: closed-loop guidance with virtual vessels, adaptive tracking and
+bias estimation (thesis Sec. 3.3, Table 3.2).
+
+State: the real vessels' eta (r, 3), nu (r, 3); the virtual vessels' eta_v (r, 3),
+nu_v (r, 3); the path variable theta (); the bias estimates b_hat (r, 3).
+
+Guidance system (virtual vessels, (3.67)): Design 1's synchronization and
+maneuvering laws run on the virtual vessels, extended by the attraction term
+delta_vi. They are computed by a `GroupAgreement` instance (`self.guidance`)
+whose vessels are the virtual models and whose K_d is K_dv:
+
+    x_0i = eta_vi - R(psi_vi - psi_ci(t)) l_i(t)                          (3.68)
+    zeta_i = nu_vi - f_2i = R(psi_vi)^T (x_0i_dot - v_d)                  (3.82)
+    tau_vi = D_vi f_2i + C_vi f_2i + M_vi f_2i_dot - K_dvi zeta_i
+             + alpha_i + delta_vi                                         (3.83)
+    alpha_i (3.85), v_d (3.86), theta_dot (3.87): as Design 1
+    delta_vi = R(psi_vi)^T R(psi_i) K_pi s_1i                             (3.94)
+
+delta_vi does not depend on the virtual vessel's acceleration, so it enters
+Design 1's `vessel_law` as an additive term beside alpha_i, and the
+acceleration of the virtual vessel is resolved as in (3.60) with delta_vi
+(Sec. 3.3.7) by the same code (`resolve_acceleration`).
+
+Tracking controllers (real vessels):
+
+    s_1i = R(psi_i)^T (eta_i - eta_vi)   (orientation by Algorithm 1)     (3.73)
+    s_2i = nu_i - nu_ri                                                   (3.74)
+    nu_ri = -Lambda_i s_1i + delta_i,  delta_i = R(psi_i)^T (f_1i_dot + v_d)   (3.77), (3.95)
+    tau_i = -K_pi s_1i - R(psi_i)^T b_hat_i + D_i(nu_i) nu_ri + C_i(nu_i) nu_ri
+            + M_i nu_ri_dot - K_di s_2i                                   (3.80)
+    b_hat_i_dot = Gamma_i R(psi_i) s_2i                                   (3.81)
+
+f_1i_dot is the derivative of f_1i(eta_vi, t) along the virtual vessel, so
+delta_i = R(psi_i)^T R(psi_vi) f_2i. nu_ri depends on (eta_i, eta_vi, nu_vi,
+v_d, t) but not on nu_i, so nu_ri_dot is one forward-mode jvp along
+(R(psi_i) nu_i, R(psi_vi) nu_vi, nu_vi_dot, v_d_dot, 1), with nu_vi_dot the
+virtual vessel's resolved acceleration: no algebraic loop (the real vessel
+needs no acceleration measurement, the motivation of Sec. 3.3).
+
+The real vessels are subject to the constant Earth-frame disturbance b (2.9),
+(3.66), a field of the scenario that the controllers never read; it appears
+only in the plant and in the diagnostic b_tilde_i = b_hat_i - b (3.79) and
+the Lyapunov function V of (3.93).
+
+The bias estimator of vessel i is switched off (b_hat_i_dot = 0) from
+`freeze_times[i]` (inf = never), the remedy of Sec. 4.2.2 for estimator
+wind-up under surge saturation.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ..faults import NoFaults
+from ..kinematics import angle_error, rotation
+from ..vessel import Vessel
+from .group_agreement import GroupAgreement
+
+
+def _one(t):
+    return jnp.ones_like(t)
+
+
+def _quad(x, M):
+    """sum_i x_i^T M_i x_i for stacked x (r, 3), M (r, 3, 3)."""
+    return jnp.sum(jnp.einsum("ri,rij,rj->r", x, M, x))
+
+
+class ClosedLoopGuidance(eqx.Module):
+    """Design 2 (Sec. 3.3, Table 3.2).
+
+    `guidance` is Design 1 run on the virtual vessels: its `vessels` are the
+    virtual models M_vi, D_vi (default: the real ones, as in Sec. 3.3.8), its
+    `K_d` is K_dvi, its leader is the acting leader. Its `disturbance` and
+    `faults` are not used (virtual vessels are software).
+    """
+
+    guidance: GroupAgreement
+    vessels: Vessel  # real vessels, stacked (leading axis r)
+    K_d: jnp.ndarray  # (r, 3, 3) K_di = K_di^T > 0                         (3.80)
+    K_p: jnp.ndarray  # (r, 3, 3) K_pi = diag(k_p, k_p, k_psi)               (3.76)
+    Lambda: jnp.ndarray  # (r, 3, 3) K_pi Lambda_i > 0                       (3.77)
+    Gamma: jnp.ndarray  # (r, 3, 3) Gamma_i = Gamma_i^T > 0                   (3.81)
+    disturbance: jnp.ndarray = eqx.field(default_factory=lambda: jnp.zeros(3))  # b (2.9), Earth frame
+    freeze_times: jnp.ndarray | None = None  # (r,) estimator switched off from this time; inf = never
+    faults: Any = NoFaults()
+
+    name: ClassVar[str] = "design2"
+    # Sec. 3.3.8 measured (benchmarks/RESULTS.md): Tsit5 is cheaper than Kvaerno5 at rtol = atol = 1e-8.
+    default_solver: ClassVar[str] = "Tsit5"
+
+    # ---------------------------------------------------------------- helpers
+    @property
+    def r(self):
+        return self.guidance.r
+
+    @property
+    def leader(self):
+        return self.guidance.leader
+
+    def _freeze(self):
+        if self.freeze_times is None:
+            return jnp.full((self.r,), jnp.inf)
+        return jnp.asarray(self.freeze_times, dtype=float)
+
+    @staticmethod
+    def tracking_error(eta_i, eta_vi):
+        """s_1i = R(psi_i)^T (eta_i - eta_vi) (3.73); the heading error by Algorithm 1."""
+        e = eta_i - eta_vi
+        e = e.at[2].set(angle_error(eta_i[2], eta_vi[2]))
+        return rotation(eta_i[2]).T @ e
+
+    @staticmethod
+    def attraction(eta_i, eta_vi, K_p, s1):
+        """delta_vi = R(psi_vi)^T R(psi_i) K_pi s_1i (3.94)."""
+        return rotation(eta_vi[2]).T @ (rotation(eta_i[2]) @ (K_p @ s1))
+
+    def reference_velocity(self, Lam, eta_i, eta_vi, nu_vi, v_d, t, i):
+        """nu_ri = -Lambda_i s_1i + R(psi_i)^T (f_1i_dot + v_d) (3.77), (3.95).
+
+        f_1i_dot + v_d = R(psi_vi) f_2i with Design 1's f_2i on the virtual vessel.
+        """
+        s1 = self.tracking_error(eta_i, eta_vi)
+        f2 = self.guidance.f2(eta_vi, nu_vi, v_d, t, i)
+        return -Lam @ s1 + rotation(eta_i[2]).T @ (rotation(eta_vi[2]) @ f2)
+
+    def tracking_law(self, vessel, K_d, K_p, Lam, eta_i, nu_i, b_hat_i, eta_vi, nu_vi, nu_vi_dot, v_d, v_d_dot, t, i):
+        """Adaptive backstepping law (3.80) for real vessel i.
+
+        nu_ri_dot by a jvp along (eta_i_dot, eta_vi_dot, nu_vi_dot, v_d_dot, 1).
+        Returns (tau_i, s_1i, s_2i, nu_ri).
+        """
+        R = rotation(eta_i[2])
+        Rv = rotation(eta_vi[2])
+        nu_r_fn = lambda e, ev, nv, vd, tt: self.reference_velocity(Lam, e, ev, nv, vd, tt, i)  # noqa: E731
+        nu_r, nu_r_dot = jax.jvp(
+            nu_r_fn, (eta_i, eta_vi, nu_vi, v_d, t), (R @ nu_i, Rv @ nu_vi, nu_vi_dot, v_d_dot, _one(t))
+        )
+        s1 = self.tracking_error(eta_i, eta_vi)
+        s2 = nu_i - nu_r
+        tau = (
+            -K_p @ s1
+            - R.T @ b_hat_i
+            + (vessel.damping(nu_i) + vessel.coriolis(nu_i)) @ nu_r
+            + vessel.M @ nu_r_dot
+            - K_d @ s2
+        )
+        return tau, s1, s2, nu_r
+
+    # ------------------------------------------------------------- closed loop
+    def evaluate(self, t, y):
+        """Every signal of the closed loop at (t, y): derivatives and diagnostics."""
+        g = self.guidance
+        eta, nu, eta_v, nu_v, theta, b_hat = y["eta"], y["nu"], y["eta_v"], y["nu_v"], y["theta"], y["b_hat"]
+        idx = jnp.arange(self.r)
+        Rs = jax.vmap(rotation)(eta[:, 2])
+        Rvs = jax.vmap(rotation)(eta_v[:, 2])
+        eta_dot = jnp.einsum("rij,rj->ri", Rs, nu)
+        eta_v_dot = jnp.einsum("rij,rj->ri", Rvs, nu_v)
+
+        # guidance system: Design 1 on the virtual vessels (3.85)-(3.87)
+        x0 = g.frp(eta_v, t)
+        z = g.sync_errors(x0)
+        q = g.path_error(x0[g.leader], theta)
+        v_d, v_d_dot, theta_dot = g.guidance_rates(eta_v, eta_v_dot, theta, t)
+        alpha = g.synchronization_input(eta_v, z)
+        s1 = jax.vmap(self.tracking_error)(eta, eta_v)
+        delta_v = jax.vmap(self.attraction)(eta, eta_v, self.K_p, s1)
+        tau_v, nu_v_dot, zeta = jax.vmap(g.vessel_law, in_axes=(0, 0, 0, 0, None, None, 0, None, 0))(
+            g.vessels, g.K_d, eta_v, nu_v, v_d, v_d_dot, alpha + delta_v, t, idx
+        )
+
+        # tracking controllers (3.80), (3.81)
+        tau_cmd, s1, s2, nu_r = jax.vmap(
+            self.tracking_law, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None, None, 0)
+        )(self.vessels, self.K_d, self.K_p, self.Lambda, eta, nu, b_hat, eta_v, nu_v, nu_v_dot, v_d, v_d_dot, t, idx)
+        b_hat_rate = jnp.einsum("rij,rjk,rk->ri", self.Gamma, Rs, s2)
+        estimating = t < self._freeze()
+        b_hat_dot = jnp.where(estimating[:, None], b_hat_rate, 0.0)
+
+        # plant (3.66) with the unknown disturbance b
+        tau = self.faults.apply(t, tau_cmd, eta, nu)
+        nu_dot = jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, self.disturbance))(
+            self.vessels, eta[:, 2], nu, tau
+        )
+
+        b_tilde = b_hat - self.disturbance[None, :]
+        s1a, s2a, ba = g.activations(z, q)
+        # V of (3.93), with b_tilde from the true b (a diagnostic only)
+        V = (
+            jnp.sum(jax.vmap(g.potential)(z))
+            + 0.5 * _quad(zeta, g.vessels.M)
+            + 0.5 * _quad(s1, self.K_p)
+            + 0.5 * _quad(s2, self.vessels.M)
+            + 0.5 * jnp.sum(jnp.einsum("ri,rij,rj->r", b_tilde, jnp.linalg.inv(self.Gamma), b_tilde))
+        )
+        # (3.96): V_dot <= -sum(zeta^T K_dv zeta + s1^T K_p Lambda s1 + s2^T K_d s2)
+        V_dot_bound = -(
+            _quad(zeta, g.K_d) + _quad(s1, jnp.einsum("rij,rjk->rik", self.K_p, self.Lambda)) + _quad(s2, self.K_d)
+        )
+        return {
+            "derivative": {
+                "eta": eta_dot,
+                "nu": nu_dot,
+                "eta_v": eta_v_dot,
+                "nu_v": nu_v_dot,
+                "theta": theta_dot,
+                "b_hat": b_hat_dot,
+            },
+            "tau": tau,
+            "tau_command": tau_cmd,
+            "tau_v": tau_v,
+            "x0": x0,
+            "z": z,
+            "q": q,
+            "zeta": zeta,
+            "s1": s1,
+            "s2": s2,
+            "nu_r": nu_r,
+            "delta_v": delta_v,
+            "b_tilde": b_tilde,
+            "estimating": estimating.astype(float),
+            "v_d": v_d,
+            "theta_dot": theta_dot,
+            "v_s": g.speed.v_s(theta, t),
+            "U_d": g.speed.U_d(t),
+            "sigma1": s1a,
+            "sigma2": s2a,
+            "beta": ba,
+            "lyapunov": V,
+            "lyapunov_rate_bound": V_dot_bound,
+        }
+
+    def vector_field(self, t, y, args=None):
+        return self.evaluate(t, y)["derivative"]
+
+    def lyapunov(self, t, y):
+        """V of (3.93) with b_tilde_i = b_hat_i - b."""
+        return self.evaluate(t, y)["lyapunov"]
+
+    @property
+    def jump_times(self):
+        """Schedule steps, fault times and the finite estimator freeze times."""
+        ft = self._freeze()
+        # inf (never) would be an unreachable jump time; map it to t = -1e30 (before any solve)
+        ft = jnp.where(jnp.isfinite(ft), ft, -1e30)
+        return jnp.concatenate([self.guidance.jump_times, self.faults.jump_times, ft])
+
+    def initial_state(self, eta0, nu0, theta0, eta_v0=None, nu_v0=None, b_hat0=None):
+        """Initial state; by default the virtual vessels start on the real ones and b_hat = 0 (Sec. 3.3.8)."""
+        eta0 = jnp.asarray(eta0, float)
+        nu0 = jnp.asarray(nu0, float)
+        return {
+            "eta": eta0,
+            "nu": nu0,
+            "eta_v": eta0 if eta_v0 is None else jnp.asarray(eta_v0, float),
+            "nu_v": nu0 if nu_v0 is None else jnp.asarray(nu_v0, float),
+            "theta": jnp.asarray(theta0, float),
+            "b_hat": jnp.zeros_like(eta0) if b_hat0 is None else jnp.asarray(b_hat0, float),
+        }

@@ -1,0 +1,107 @@
+"""Figures like the thesis's: north-east plots with ship outlines, error norms on
+log scales, surge/sway speeds. Everything here works on the results Dataset
+(NumPy), never inside a solve."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Polygon  # noqa: E402
+
+VESSEL_COLORS = ["tab:red", "tab:purple", "tab:blue", "tab:green", "tab:orange", "tab:brown", "tab:pink", "tab:olive"]
+
+
+def color(i):
+    return VESSEL_COLORS[i % len(VESSEL_COLORS)]
+
+
+def ship_polygon(x, y, psi, length=30.0, beam=8.0):
+    """Ship outline (pointed bow) at north x, east y, heading psi, in (east, north) plot coordinates."""
+    L, B = length, beam
+    body = np.array([[0.5 * L, 0.0], [0.25 * L, 0.5 * B], [-0.5 * L, 0.5 * B], [-0.5 * L, -0.5 * B], [0.25 * L, -0.5 * B]])
+    c, s = np.cos(psi), np.sin(psi)
+    north = x + c * body[:, 0] - s * body[:, 1]
+    east = y + s * body[:, 0] + c * body[:, 1]
+    return np.column_stack([east, north])
+
+
+def draw_ship(ax, x, y, psi, col, scale=1.0, alpha=0.9):
+    ax.add_patch(Polygon(ship_polygon(x, y, psi, 30.0 * scale, 8.0 * scale), closed=True, fc=col, ec="k", lw=0.5, alpha=alpha))
+
+
+def draw_arrow(ax, x, y, psi, length=40.0, col="k"):
+    ax.annotate(
+        "",
+        xy=(y + length * np.sin(psi), x + length * np.cos(psi)),
+        xytext=(y, x),
+        arrowprops=dict(arrowstyle="-|>", color=col, lw=1.5),
+    )
+
+
+def north_east(ax, eta, path_xy=None, pd=None, n_ships=8, extra=None, ship_scale=None):
+    """North-east plot: trajectories (east horizontal, north vertical), ship outlines
+    at `n_ships` instants, the path and p_d(theta) arrows (Fig. 3.3).
+
+    Ships are drawn 30 m x 8 m scaled by `ship_scale` (default: so that a ship is
+    about 1/35 of the plotted extent, as in the thesis's figures)."""
+    eta = np.asarray(eta)
+    T, r, _ = eta.shape
+    if ship_scale is None:
+        ext = max(np.ptp(eta[:, :, 0]), np.ptp(eta[:, :, 1]), 1.0)
+        ship_scale = max(1.0, ext / 35.0 / 30.0)
+    if path_xy is not None:
+        ax.plot(path_xy[:, 1], path_xy[:, 0], "k--", lw=0.8, label="path")
+    for i in range(r):
+        ax.plot(eta[:, i, 1], eta[:, i, 0], color=color(i), lw=1.0, label=f"vessel {i + 1}")
+    idx = np.unique(np.linspace(0, T - 1, n_ships).astype(int))
+    for k in idx:
+        for i in range(r):
+            draw_ship(ax, eta[k, i, 0], eta[k, i, 1], eta[k, i, 2], color(i), scale=ship_scale * (0.7 if k == 0 else 1.0))
+        if pd is not None:
+            draw_arrow(ax, pd[k, 0], pd[k, 1], pd[k, 2], length=40.0 * ship_scale)
+    if extra is not None:
+        extra(ax, idx)
+    ax.set_xlabel("East [m]")
+    ax.set_ylabel("North [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, lw=0.3)
+    ax.legend(loc="best", fontsize=8)
+
+
+def log_series(ax, t, series: dict, ylabel="", title=""):
+    for label, y in series.items():
+        ax.semilogy(t, np.maximum(np.abs(np.asarray(y)), 1e-16), label=label, lw=1.0)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", lw=0.3)
+    ax.legend(fontsize=8)
+
+
+def speeds(nu, t, labels=None, title_prefix=""):
+    """Surge and sway speeds of every vessel (Fig. 3.6)."""
+    nu = np.asarray(nu)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for i in range(nu.shape[1]):
+        lab = labels[i] if labels else f"vessel {i + 1}"
+        axes[0].plot(t, nu[:, i, 0], color=color(i), label=lab, lw=1.0)
+        axes[1].plot(t, nu[:, i, 1], color=color(i), label=lab, lw=1.0)
+    axes[0].set_ylabel("surge u [m/s]")
+    axes[1].set_ylabel("sway v [m/s]")
+    axes[1].set_xlabel("time [s]")
+    axes[0].set_title(f"{title_prefix}surge and sway speeds", fontsize=10)
+    for ax in axes:
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=8)
+    return fig
+
+
+def save(fig, path):
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)

@@ -1,0 +1,30 @@
+"""The reproduction summary table (markdown): the thesis's reported magnitudes beside the measured ones."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def write_summary(entries, path) -> str:
+    """entries: list of (config stem, Scenario, metrics)."""
+    lines = [
+        "# formation_jax: reproduction of the thesis's simulation cases",
+        "",
+        "Measured by `formation-jax reproduce`. 'criterion' is the acceptance bound the test suite uses;",
+        "'ok' says whether the measured value meets it.",
+        "",
+        "| case | quantity | thesis reports | measured | ok |",
+        "|---|---|---|---|---|",
+    ]
+    for stem, sc, m in entries:
+        for row in sc.module.summary_rows(sc, m):
+            lines.append("| " + " | ".join(str(x) for x in row) + " |")
+    lines += ["", "## Solver statistics", "", "| case | config | solver | steps | rejected | wall time [s] (incl. compile) | success |", "|---|---|---|---|---|---|---|"]
+    for stem, sc, m in entries:
+        s = m["solver"]
+        lines.append(
+            f"| {sc.case} | {stem}.toml | {s['solver']} (rtol {s['rtol']:g}, atol {s['atol']:g}) | {s['steps']} | "
+            f"{s['rejected_steps']} | {s['wall_time_s']:.2f} | {'yes' if s['success'] else 'NO'} |"
+        )
+    Path(path).write_text("\n".join(lines) + "\n")
+    return str(path)
