@@ -38,13 +38,27 @@ class SolverSettings(eqx.Module):
     pcoeff: float = eqx.field(static=True, default=0.0)
     icoeff: float = eqx.field(static=True, default=1.0)
     dtmax: float | None = eqx.field(static=True, default=None)
+    # Root finder of the implicit (Kvaerno) stages: "Chord" (optimistix, Jacobian once
+    # per stage), "VeryChord" (diffrax, Jacobian once per step, reused over the stages)
+    # or "Newton" (Jacobian every iteration); tolerances newton_rtol/newton_atol.
+    root_finder: str = eqx.field(static=True, default="Chord")
+    root_find_max_steps: int = eqx.field(static=True, default=10)
 
     def make_solver(self):
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         cls = getattr(diffrax, self.solver)
         if self.solver in IMPLICIT_SOLVERS:
-            return cls(root_finder=optx.Chord(rtol=self.newton_rtol, atol=self.newton_atol))
+            tol = dict(rtol=self.newton_rtol, atol=self.newton_atol)
+            if self.root_finder == "Chord":
+                rf = optx.Chord(**tol)
+            elif self.root_finder == "VeryChord":
+                rf = diffrax.VeryChord(**tol)
+            elif self.root_finder == "Newton":
+                rf = optx.Newton(**tol)
+            else:
+                raise ValueError(f"root_finder must be one of Chord, VeryChord, Newton, got {self.root_finder!r}")
+            return cls(root_finder=rf, root_find_max_steps=self.root_find_max_steps)
         return cls()
 
     def make_controller(self, jump_ts):
@@ -71,8 +85,12 @@ class Trajectory(eqx.Module):
     wall_time: Any = float("nan")
 
 
-def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, progress: bool = False) -> Trajectory:
-    """Integrate `design.vector_field` from y0 at t0 (default ts[0]) and save at `ts`. Pure."""
+def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, progress: bool = False,
+          adjoint=None) -> Trajectory:
+    """Integrate `design.vector_field` from y0 at t0 (default ts[0]) and save at `ts`. Pure.
+
+    `adjoint`: diffrax adjoint for differentiation (default RecursiveCheckpointAdjoint,
+    reverse mode; pass diffrax.ForwardMode() for jax.jacfwd / jvp)."""
     ts = jnp.asarray(ts, dtype=float)
     t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
     t1 = ts[-1]
@@ -91,6 +109,7 @@ def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, 
         max_steps=settings.max_steps,
         throw=False,
         progress_meter=meter,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
     )
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(sol.ys)]))
     ok = (sol.result == diffrax.RESULTS.successful) & finite

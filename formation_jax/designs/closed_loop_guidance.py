@@ -102,6 +102,15 @@ class ClosedLoopGuidance(eqx.Module):
     def leader(self):
         return self.guidance.leader
 
+    @property
+    def B(self):
+        """Incidence matrix of the guidance graph (2.10)."""
+        return self.guidance.B
+
+    @property
+    def path(self):
+        return self.guidance.path
+
     def _freeze(self):
         if self.freeze_times is None:
             return jnp.full((self.r,), jnp.inf)
@@ -227,6 +236,8 @@ class ClosedLoopGuidance(eqx.Module):
             "v_d": v_d,
             "theta_dot": theta_dot,
             "v_s": g.speed.v_s(theta, t),
+            "path_speed": theta_dot * g.path.speed_norm(theta),  # speed of p_d(theta) [m/s]
+            "p_d": g.path(theta),
             "U_d": g.speed.U_d(t),
             "sigma1": s1a,
             "sigma2": s2a,

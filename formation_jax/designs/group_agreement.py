@@ -68,6 +68,7 @@ class GroupAgreement(eqx.Module):
 
     name: ClassVar[str] = "design1"
     default_solver: ClassVar[str] = "Tsit5"
+    error_signals: ClassVar[tuple] = ("z", "q")  # summarized by Monte Carlo runs
 
     # ------------------------------------------------------------------ signals
     @property

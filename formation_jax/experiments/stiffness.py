@@ -53,15 +53,39 @@ def _jacobians(design, ts, ys):
     return jax.vmap(one)(ts, ys)
 
 
-def stiffness_report(design, traj_or_y0, t=None, n_samples: int = 12, top: int = 3, floor: float = 1e-9) -> dict:
+def stiffness_report(
+    design,
+    traj_or_y0=None,
+    t=None,
+    n_samples: int = 12,
+    top: int = 3,
+    floor: float = 1e-9,
+    n_times: int | None = None,
+) -> dict:
     """Eigen-analysis of the closed-loop Jacobian.
 
+    `design` is a design module, or a `cases.Scenario` (then, without
+    `traj_or_y0`, the scenario is simulated with its own settings first).
     `traj_or_y0` is a `Trajectory` (n_samples times spread over its saved times)
-    or one state pytree (evaluated at time `t`, default 0). Returns a dict with
-    `times`, `eigenvalues` (n, N) complex, `max_rate`, `min_rate`, `ratio`,
-    `n_neutral` (n,), `dominant` (per sample: list of (eigenvalue, [(label, share),
-    ...])) and `explicit_step_limit` {solver: step} from the stiffest sample.
+    or one state pytree (evaluated at time `t`, default 0). `n_times` is an alias
+    of `n_samples`. Returns a JSON-friendly dict with `times`, `eigenvalues_real`
+    and `eigenvalues_imag` (n, N), `max_rate`, `min_rate`, `ratio`, `n_neutral`
+    (n,), `dominant` (per sample: list of {eigenvalue, states: [[label, share], ...]}),
+    `labels` and `explicit_step_limit` {method: step} from the stiffest sample.
     """
+    if n_times is not None:
+        n_samples = n_times
+    if hasattr(design, "design") and hasattr(design, "y0"):  # a Scenario
+        sc = design
+        design = sc.design
+        if traj_or_y0 is None:
+            from ..simulate import failure_reason, simulate
+
+            traj_or_y0 = simulate(design, sc.y0, sc.ts, sc.settings)
+            if not bool(np.asarray(traj_or_y0.success)):
+                raise RuntimeError(f"{sc.case}: {failure_reason(traj_or_y0)}")
+    if traj_or_y0 is None:
+        raise ValueError("stiffness_report needs a Trajectory or a state")
     if hasattr(traj_or_y0, "ys") and hasattr(traj_or_y0, "ts"):
         ts_all = np.asarray(traj_or_y0.ts)
         idx = np.unique(np.linspace(0, len(ts_all) - 1, min(n_samples, len(ts_all))).round().astype(int))
@@ -100,21 +124,33 @@ def stiffness_report(design, traj_or_y0, t=None, n_samples: int = 12, top: int =
             w = np.abs(V[:, j]) ** 2
             w = w / w.sum()
             best = np.argsort(-w)[:3]
-            doms.append((complex(lam[j]), [(labels[b], float(w[b])) for b in best]))
+            doms.append(
+                {
+                    "eigenvalue": [float(lam[j].real), float(lam[j].imag)],
+                    "states": [[labels[b], float(w[b])] for b in best],
+                }
+            )
             seen += 1
         dominant.append(doms)
     worst = int(np.argmax(max_rate))
+    eigs = np.asarray(eigs)
     return {
-        "times": np.asarray(ts),
-        "eigenvalues": np.asarray(eigs),
+        "times": np.asarray(ts).tolist(),
+        "eigenvalues_real": eigs.real.tolist(),
+        "eigenvalues_imag": eigs.imag.tolist(),
         "labels": labels,
-        "max_rate": np.asarray(max_rate),
-        "min_rate": np.asarray(min_rate),
-        "ratio": np.asarray(ratio),
-        "n_neutral": np.asarray(n_neutral),
+        "max_rate": max_rate,
+        "min_rate": min_rate,
+        "ratio": ratio,
+        "n_neutral": n_neutral,
         "dominant": dominant,
         "explicit_step_limit": {k: v / max_rate[worst] for k, v in EXPLICIT_STABILITY.items()},
     }
+
+
+def eigenvalues(report: dict) -> np.ndarray:
+    """The (n_samples, N) complex eigenvalues of a report."""
+    return np.asarray(report["eigenvalues_real"]) + 1j * np.asarray(report["eigenvalues_imag"])
 
 
 def format_report(report: dict) -> str:
@@ -125,8 +161,9 @@ def format_report(report: dict) -> str:
     ]
     for k, t in enumerate(report["times"]):
         modes = "; ".join(
-            f"{lam.real:.3g}{lam.imag:+.3g}j: " + ", ".join(f"{lab} {w:.0%}" for lab, w in comps[:2])
-            for lam, comps in report["dominant"][k][:2]
+            f"{m['eigenvalue'][0]:.3g}{m['eigenvalue'][1]:+.3g}j: "
+            + ", ".join(f"{lab} {w:.0%}" for lab, w in m["states"][:2])
+            for m in report["dominant"][k][:2]
         )
         lines.append(
             f"{t:9.1f} {report['max_rate'][k]:11.4g} {report['min_rate'][k]:11.4g} {report['ratio'][k]:10.3g} "

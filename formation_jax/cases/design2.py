@@ -1,0 +1,276 @@
+"""Design 2 at the edge: config -> ClosedLoopGuidance, metrics, figures, summary rows.
+
+Config tables: design, case, title, [simulation], [vessels] (the real vessels),
+optional [virtual_vessels] (their models; default: the real ones), [graph],
+[formation] (+ [[formation.steps]]), [path], [speed] (+ [[speed.steps]]),
+[gains], [initial], optional [disturbance], [estimator], [faults], [report].
+
+[gains] holds the guidance gains of Design 1 with the virtual vessels' damping
+gain K_dv (instead of K_d): K_dv, A, P (or Q), L1, L2, potential, sigma1,
+sigma2, beta; and the tracking gains of the real vessels: K_d, K_p, Gamma,
+Lambda (each one matrix/diagonal for all vessels or one per vessel).
+
+[estimator]: [[estimator.freeze]] tables (vessel = i, time = t) switch the bias
+estimator (3.81) of vessel i off from time t (Sec. 4.2.2).
+
+[initial]: eta, nu, theta; eta_v, nu_v default to eta, nu (the virtual vessels
+start on the real ones); b_hat defaults to 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import config as C
+from ..designs.closed_loop_guidance import ClosedLoopGuidance
+from ..designs.group_agreement import GroupAgreement
+from ..faults import NoFaults
+from ..vessel import stack
+from . import Scenario
+from .design1 import build_faults, build_formation, build_guidance_gains, build_speed, header, path_points  # noqa: F401
+
+# What the thesis reports (Sec. 3.3.8, Figs. 3.14-3.17), and the acceptance used by the tests and the summary.
+THESIS = {
+    "D2-1": {
+        "z_inf_final": ("~1e-7 (Fig. 3.14)", 1e-6),
+        "q_inf_final": ("~1e-5 (Fig. 3.14)", 1e-4),
+        "s1_inf_final": ("~1e-7 (Fig. 3.15)", 1e-6),
+        "b_tilde_inf_final": ("~1e-2 vs |b| = 1e6 (Fig. 3.16)", 1e-2),
+        "surge2_error_final": ("u_2 -> U_d = 4 m/s (Fig. 3.17a)", 1e-4),
+    },
+}
+
+
+# ------------------------------------------------------------ validators
+def tracking_gains(g: C.Section, r: int):
+    """K_d, K_p, Gamma, Lambda of (3.76)-(3.81), checked as Table 3.2 'Parameters' requires."""
+    K_d = C.per_vessel_matrix(g, "K_d", r, kind="spd")
+    Gamma = C.per_vessel_matrix(g, "Gamma", r, kind="spd")
+    K_p = C.per_vessel_matrix(g, "K_p", r, kind=None)
+    Lam = C.per_vessel_matrix(g, "Lambda", r, kind=None)
+    for k in range(r):
+        fp = g.field("K_p") + (f"[{k}]" if r > 1 and not np.array_equal(K_p[k], K_p[0]) else "")
+        check_kp(K_p[k], fp)
+    for k in range(r):
+        fl = g.field("Lambda") + (f"[{k}]" if r > 1 and not np.array_equal(Lam[k], Lam[0]) else "")
+        if not np.all(np.isfinite(Lam[k])):
+            raise C.ConfigError(f"{fl} has non-finite entries")
+        KL = K_p[k] @ Lam[k]
+        ev = np.linalg.eigvalsh(0.5 * (KL + KL.T))
+        if ev.min() <= 0:
+            raise C.ConfigError(
+                f"{fl}: K_p Lambda has eigenvalue {ev.min():.3g} (symmetric part); "
+                "(3.77) needs K_p Lambda positive definite"
+            )
+    return {"K_d": K_d, "Gamma": Gamma, "K_p": K_p, "Lambda": Lam}
+
+
+def check_kp(K, field):
+    """(3.76): K_p = diag(k_p, k_p, k_psi) with k_p, k_psi > 0 (so that K_p S^T is skew-symmetric)."""
+    off = K - np.diag(np.diag(K))
+    kp, kq, kpsi = np.diag(K)
+    if np.any(off != 0) or kp != kq or kp <= 0 or kpsi <= 0 or not np.all(np.isfinite(K)):
+        raise C.ConfigError(
+            f"{field} = {np.array2string(K if np.any(off != 0) else np.diag(K), separator=', ')} is not of the form "
+            "diag(k_p, k_p, k_psi) with k_p, k_psi > 0 that (3.76) requires"
+        )
+
+
+def build_freeze(sec, r):
+    """[[estimator.freeze]] (vessel, time) -> freeze time per vessel (inf = never)."""
+    out = np.full(r, np.inf)
+    if sec is None:
+        return out
+    for st in sec.sections("freeze"):
+        v = st.raw("vessel")
+        if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= r:
+            raise C.ConfigError(f"{st.field('vessel')} = {v!r} is not a vessel; expected a number from 1 to {r}")
+        t = st.number("time", nonneg=True)
+        st.finish()
+        if np.isfinite(out[v - 1]):
+            raise C.ConfigError(f"{st.field('vessel')} = {v}: vessel {v}'s estimator freeze is given twice")
+        out[v - 1] = t
+    sec.finish()
+    return out
+
+
+def build(sec: C.Section, text: str = "") -> Scenario:
+    case, title = header(sec)
+    ts, settings = C.build_simulation(sec.section("simulation"), ClosedLoopGuidance.default_solver)
+    vessels = C.build_vessels(sec.section("vessels"))
+    r = len(vessels)
+    vsec = sec.section("virtual_vessels", None)
+    virtual = vessels if vsec is None else C.build_vessels(vsec, r_default=r)
+    B, leader = C.build_graph(sec.section("graph"), r)
+    path = C.build_path(sec.section("path"))
+    fsec = sec.section("formation")
+    formation = build_formation(fsec, r)
+    fsec.finish()
+    speed = build_speed(sec.section("speed"), path)
+    g = sec.section("gains")
+    gains = build_guidance_gains(g, r, B.shape[1], K_d_key="K_dv")
+    track = tracking_gains(g, r)
+    g.finish()
+    dsec = sec.section("disturbance", None)
+    b = np.zeros(3)
+    if dsec is not None:
+        b = dsec.array("b", (3,))
+        dsec.finish()
+    freeze = build_freeze(sec.section("estimator", None), r)
+    faults = build_faults(sec.section("faults", None), r)
+    isec = sec.section("initial")
+    eta0 = isec.array("eta", (r, 3))
+    nu0 = isec.array("nu", (r, 3), np.zeros((r, 3)))
+    theta0 = isec.number("theta")
+    eta_v0 = isec.array("eta_v", (r, 3), eta0)
+    nu_v0 = isec.array("nu_v", (r, 3), nu0)
+    b_hat0 = isec.array("b_hat", (r, 3), np.zeros((r, 3)))
+    isec.finish()
+    report = sec.section("report", None)
+    options = {"coordination_threshold": 0.1, "path_threshold": 1.0, "tracking_threshold": 0.1}
+    if report is not None:
+        for key in options:
+            options[key] = report.number(key, options[key], positive=True)
+        report.finish()
+    sec.finish()
+    guidance = GroupAgreement(
+        vessels=stack(virtual),
+        B=np.asarray(B),
+        path=path,
+        formation=formation,
+        speed=speed,
+        disturbance=np.zeros(3),
+        faults=NoFaults(),
+        leader=leader,
+        **gains,
+    )
+    design = ClosedLoopGuidance(
+        guidance=guidance,
+        vessels=stack(vessels),
+        disturbance=np.asarray(b),
+        freeze_times=freeze,
+        faults=faults,
+        **track,
+    )
+    y0 = design.initial_state(eta0, nu0, theta0, eta_v0, nu_v0, b_hat0)
+    return Scenario("design2", case, title, design, y0, ts, settings, text, THESIS.get(case, {}), options)
+
+
+# ------------------------------------------------------------------ metrics
+def metrics(sc: Scenario, ds) -> dict:
+    """Documented scalar metrics (README, 'Output format')."""
+    from .. import metrics as M
+
+    t = ds.time.values
+    zinf = M.inf_norm(ds.z.values, (1, 2))
+    qinf = M.inf_norm(ds.q.values, 1)
+    s1 = M.inf_norm(ds.s1.values, 2)  # (T, r)
+    bt = M.inf_norm(ds.b_tilde.values, 2)  # (T, r)
+    b = np.asarray(sc.design.disturbance)
+    terr = np.abs(ds.theta_dot.values - ds.v_s.values)
+    dmin, kmin, pair = M.min_distance(ds.eta.values)
+    surge = ds.nu.values[-1, :, 0]
+    U = float(ds.U_d.values[-1])
+    out = {
+        "z_inf_final": float(zinf[-1]),
+        "z_inf_max": float(zinf.max()),
+        "q_inf_final": float(qinf[-1]),
+        "q_inf_max": float(qinf.max()),
+        "s1_inf_final": float(s1[-1].max()),
+        "s1_inf_final_per_vessel": s1[-1].tolist(),
+        "s1_inf_max_per_vessel": s1.max(axis=0).tolist(),
+        "b_tilde_inf_final": float(bt[-1].max()),
+        "b_tilde_inf_final_per_vessel": bt[-1].tolist(),
+        "b_tilde_relative_final": float(bt[-1].max() / max(np.abs(b).max(), 1e-300)) if np.any(b) else float("nan"),
+        "b_hat_final": ds.b_hat.values[-1].tolist(),
+        "b_true": b.tolist(),
+        "theta_rate_error_final": float(terr[-1]),
+        "coordination_time_s": M.settling_time(t, zinf, sc.options["coordination_threshold"]),
+        "path_convergence_time_s": M.settling_time(t, qinf, sc.options["path_threshold"]),
+        "tracking_time_s": M.settling_time(t, s1.max(axis=1), sc.options["tracking_threshold"]),
+        "min_distance_m": dmin,
+        "min_distance_time_s": float(t[kmin]),
+        "min_distance_pair": list(pair),
+        "surge_final": surge.tolist(),
+        "U_d_final": U,
+        "surge2_error_final": float(abs(surge[min(1, len(surge) - 1)] - U)),
+        "max_abs_sway": np.max(np.abs(ds.nu.values[:, :, 1]), axis=0).tolist(),
+        "max_abs_tau": np.max(np.abs(ds.tau.values), axis=(0, 1)).tolist(),
+        "lyapunov_initial": float(ds.lyapunov.values[0]),
+        "lyapunov_final": float(ds.lyapunov.values[-1]),
+        "lyapunov_max_increase": float(np.max(np.diff(ds.lyapunov.values), initial=0.0)),
+    }
+    return out
+
+
+def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
+    """(case, quantity, thesis, measured, ok) rows for the reproduction table."""
+    rows = []
+    for key, (thesis, bound) in sc.thesis.items():
+        val = m[key]
+        ok = "" if bound is None else ("yes" if val <= bound else "NO")
+        crit = "" if bound is None else f" (<= {bound:g})"
+        rows.append((sc.case, key + crit, thesis, f"{val:.3g}", ok))
+    rows.append((sc.case, "|s_1i|_inf at end per vessel", "~1e-7", ", ".join(f"{v:.2g}" for v in m["s1_inf_final_per_vessel"]), ""))
+    rows.append((sc.case, "|b_tilde_i|_inf at end per vessel", "~1e-2", ", ".join(f"{v:.2g}" for v in m["b_tilde_inf_final_per_vessel"]), ""))
+    rows.append((sc.case, "|b_tilde|_inf / |b|_inf at end", "~1e-8", f"{m['b_tilde_relative_final']:.2g}", ""))
+    rows.append((sc.case, "surge speed of vessel 2 at end vs U_d", "converges to U_d", f"{m['surge_final'][min(1, len(m['surge_final']) - 1)]:.6f} vs {m['U_d_final']:.4f}", ""))
+    rows.append((sc.case, "coordination time |z|_inf < %g" % sc.options["coordination_threshold"], "", f"{m['coordination_time_s']:.0f} s", ""))
+    rows.append((sc.case, "V (3.93): initial, final, max increase between saves", "non-increasing (3.96)", f"{m['lyapunov_initial']:.3g}, {m['lyapunov_final']:.2g}, {m['lyapunov_max_increase']:.2g}", ""))
+    rows.append((sc.case, "min distance between vessels", "", f"{m['min_distance_m']:.1f} m at {m['min_distance_time_s']:.0f} s", ""))
+    return rows
+
+
+# ------------------------------------------------------------------ figures
+def figures(sc: Scenario, ds, outdir) -> list[str]:
+    """Figs. 3.13-3.17: north-east plot, |z|/|q|, |s_1i| per vessel, |b_tilde_i| per vessel, surge and sway."""
+    import jax
+    import matplotlib.pyplot as plt
+
+    from .. import plotting as P
+
+    t = ds.time.values
+    files = []
+    d = sc.design
+    path = d.path
+    sample = np.linspace(0, 2 * np.pi / abs(path.k), 800) if hasattr(path, "k") else None
+    path_xy = np.asarray(jax.vmap(path.position)(np.asarray(sample))) if sample is not None else path_points(path, ds.theta.values)
+
+    def virtual_tracks(ax, idx):
+        eta_v = ds.eta_v.values
+        for i in range(eta_v.shape[1]):
+            ax.plot(eta_v[:, i, 1], eta_v[:, i, 0], color=P.color(i), lw=0.8, ls=":", alpha=0.8)
+
+    fig, ax = plt.subplots(figsize=(8, 7))
+    P.north_east(ax, ds.eta.values, path_xy=path_xy, pd=ds.p_d.values, n_ships=9, extra=virtual_tracks)
+    ax.set_title(f"{sc.case}: north-east positions, virtual vessels dotted (Fig. 3.13)", fontsize=10)
+    files.append(P.save(fig, outdir / "north_east.png"))
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    P.log_series(
+        ax,
+        t,
+        {"|z|_inf": np.max(np.abs(ds.z.values), axis=(1, 2)), "|q|_inf": np.max(np.abs(ds.q.values), axis=1)},
+        title=f"{sc.case}: synchronization and path errors (Fig. 3.14)",
+    )
+    files.append(P.save(fig, outdir / "errors.png"))
+
+    for var, fname, label, fig_no in (
+        ("s1", "tracking_errors.png", "|s_1i|_inf", "3.15"),
+        ("b_tilde", "bias_errors.png", "|b_tilde_i|_inf", "3.16"),
+    ):
+        vals = np.max(np.abs(ds[var].values), axis=2)
+        fig, axes = plt.subplots(vals.shape[1], 1, figsize=(8, 2.2 * vals.shape[1]), sharex=True, squeeze=False)
+        for i in range(vals.shape[1]):
+            ax = axes[i, 0]
+            ax.semilogy(t, np.maximum(vals[:, i], 1e-16), color=P.color(i), lw=1.0)
+            ax.set_ylabel(f"vessel {i + 1}", fontsize=8)
+            ax.grid(True, which="both", lw=0.3)
+        axes[0, 0].set_title(f"{sc.case}: {label} per vessel (Fig. {fig_no})", fontsize=10)
+        axes[-1, 0].set_xlabel("time [s]")
+        files.append(P.save(fig, outdir / fname))
+
+    fig = P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: ")
+    fig.axes[0].set_title(f"{sc.case}: surge and sway speeds (Fig. 3.17)", fontsize=10)
+    files.append(P.save(fig, outdir / "speeds.png"))
+    return files

@@ -1,0 +1,335 @@
+"""Design 3 at the edge: config -> LosManeuvering, metrics, figures, summary rows.
+
+Config tables: design, case, title, [simulation] (as every design, plus
+`root_finder` = "Chord" | "VeryChord" | "Newton" for the Kvaerno stages and
+`root_find_max_steps`), [vessels], [formation] (l, [[formation.steps]],
+relative_heading, omega_l, sigma3), [path], [speed] (U_d, [[speed.steps]]),
+[gains] (A1, P1 or Q1, K_d, A_zeta, L, mu_theta, mu_zeta, rho, k_zeta3, Delta,
+sigma1, sigma2), [initial] (eta, nu, theta, zeta, omega_zeta), optional
+[disturbance], [faults], [report].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import config as C
+from ..designs.los_maneuvering import LosManeuvering
+from ..simulate import SolverSettings
+from ..vessel import stack
+from . import Scenario
+from .design1 import build_faults, header
+
+ROOT_FINDERS = ("Chord", "VeryChord", "Newton")
+
+# What the thesis reports, and the acceptance used by the tests and the summary.
+THESIS = {
+    "D3-1": {
+        "z1_inf_final": ("~1e-4 (Fig. 3.20a)", 1e-3),
+        "zeta3_tilde_final": ("~1e-5 (Fig. 3.20b)", 1e-4),
+        "cross_track_final": ("~1e-3 (Fig. 3.21)", 1e-2),
+        "along_track_final": ("~1e-2 (Fig. 3.21)", 1e-1),
+        "sigma1_max_while_uncoordinated": ("F moves only after |z1|_inf converged (Fig. 3.20, 3.23)", 1e-2),
+    },
+    "D3-2": {
+        "max_abs_sway_after_coordination": ("no sway shortly after coordination (Fig. 3.25b)", 0.05),
+        "z1_inf_final": ("|z1|_inf converges (Fig. 3.26a)", 1e-2),
+    },
+}
+
+
+# ------------------------------------------------------------------- build
+def build_simulation(sec: C.Section):
+    """[simulation] as C.build_simulation, plus the Kvaerno root finder knobs."""
+    rf = sec.data.pop("root_finder", None) if sec.has("root_finder") else None
+    rf_steps = sec.data.pop("root_find_max_steps", None) if sec.has("root_find_max_steps") else None
+    ts, settings = C.build_simulation(sec, LosManeuvering.default_solver)
+    if rf is None and rf_steps is None:
+        return ts, settings
+    kw = {f: getattr(settings, f) for f in SolverSettings.__dataclass_fields__}
+    if rf is not None:
+        if rf not in ROOT_FINDERS:
+            raise C.ConfigError(
+                f"{sec.field('root_finder')} = {rf!r} is not valid; expected one of {', '.join(map(repr, ROOT_FINDERS))}"
+            )
+        kw["root_finder"] = rf
+    if rf_steps is not None:
+        n = C.parse_number(rf_steps, sec.field("root_find_max_steps"))
+        if n != int(n) or n < 1:
+            raise C.ConfigError(f"{sec.field('root_find_max_steps')} = {rf_steps!r} must be a whole number >= 1")
+        kw["root_find_max_steps"] = int(n)
+    return ts, SolverSettings(**kw)
+
+
+def _decreasing_to_zero(act, field):
+    """sigma_1 and sigma_3 must satisfy (3.148a)-(3.148b): sigma(0) = 1 and sigma -> 0."""
+    if not hasattr(act, "floor") or float(act.floor) != 0.0:
+        raise C.ConfigError(
+            f"{field} must tend to 0 for large errors (3.148b); use {{kind = \"exp\", rate = ...}} with floor = 0"
+        )
+    return act
+
+
+def build_gains(g: C.Section, r: int):
+    """The parameters of Table 3.3, validated."""
+    out = {}
+    A1 = C.per_vessel_matrix(g, "A1", r, kind=None)
+    for k, A in enumerate(A1):
+        C.check_hurwitz(A, g.field("A1") if r == 1 else f"{g.field('A1')}[{k}]")
+    if g.has("P1") and g.has("Q1"):
+        raise C.ConfigError(f"{g.field('P1')} and {g.field('Q1')} are both given; give P1, or Q1 to compute P1 from A1")
+    if g.has("Q1"):
+        Q1 = C.per_vessel_matrix(g, "Q1", r, kind="spd")
+        P1 = np.stack([C.lyapunov_P(A, Q) for A, Q in zip(A1, Q1)])
+    else:
+        P1 = C.per_vessel_matrix(g, "P1", r, kind="spd")
+        for k, (A, P) in enumerate(zip(A1, P1)):
+            C.check_lyapunov_pair(A, P, g.field("P1") if r == 1 else f"{g.field('P1')}[{k}]")
+    out["A1"], out["P1"] = A1, P1
+    out["K_d"] = C.per_vessel_matrix(g, "K_d", r, kind="spd")
+    out["A_zeta"] = C.gain_matrix(g, "A_zeta", 3, "spd")
+    a = C._array(g.raw("L"), g.field("L"))
+    if a.shape in ((3,), (3, 3)):
+        L0 = np.diag(a) if a.ndim == 1 else a
+        C.check_psd(L0, g.field("L"))
+        out["L"] = np.kron(np.eye(r), L0)
+    elif a.shape in ((3 * r,), (3 * r, 3 * r)):
+        out["L"] = np.diag(a) if a.ndim == 1 else a
+        C.check_psd(out["L"], g.field("L"))
+    else:
+        raise C.ConfigError(
+            f"{g.field('L')} has shape {C._shape_str(a.shape)}; expected the 3x3 block L0 (3 numbers or 3x3) "
+            f"repeated for each of the {r} vessels, or the full {3 * r}x{3 * r} matrix"
+        )
+    for key in ("mu_theta", "mu_zeta", "rho", "k_zeta3", "Delta"):
+        out[key] = g.number(key, positive=True)
+    out["sigma1"] = _decreasing_to_zero(C.build_activation(g.raw("sigma1"), g.field("sigma1")), g.field("sigma1"))
+    out["sigma2"] = C.build_activation(g.raw("sigma2"), g.field("sigma2"))
+    g.finish()
+    return out
+
+
+def build_formation(fsec: C.Section, r: int):
+    formation = C.build_schedule(fsec, "l", (r, 3), "steps", default_order=3, default_bandwidth=0.05)
+    rel = fsec.boolean("relative_heading", False)
+    extra = {"relative_heading": rel}
+    if rel:
+        extra["omega_l"] = fsec.number("omega_l", 100.0, positive=True)
+        extra["sigma3"] = _decreasing_to_zero(
+            C.build_activation(fsec.raw("sigma3", {"kind": "exp", "rate": 0.2}), fsec.field("sigma3")),
+            fsec.field("sigma3"),
+        )
+        headings = np.concatenate([np.asarray(formation.initial)[:, 2], np.asarray(formation.deltas)[..., 2].ravel()])
+        if np.any(headings != 0):
+            raise C.ConfigError(
+                f"{fsec.field('l')}: the relative headings psi_ci (third column) are computed by algorithm (3.188) "
+                "when relative_heading = true; set them to 0"
+            )
+    else:
+        for key in ("omega_l", "sigma3"):
+            if fsec.has(key):
+                raise C.ConfigError(f"{fsec.field(key)} is only used with relative_heading = true")
+    fsec.finish()
+    return formation, extra
+
+
+def build_speed(sec: C.Section):
+    U_d = C.build_schedule(sec, "U_d", None, "steps", default_order=2, default_bandwidth=0.05)
+    levels = np.concatenate([[float(U_d.initial)], float(U_d.initial) + np.cumsum(np.asarray(U_d.deltas))])
+    if np.any(levels <= 0):
+        raise C.ConfigError(f"{sec.field('U_d')}: the desired speed of F must stay > 0 (Assumption 6)")
+    sec.finish()
+    return U_d
+
+
+def check_path_bounds(path, field):
+    """Assumption 7: p_1 <= |p_d^theta| <= p_2 over the path's sample range (zero tangent is
+    already rejected by config.build_path); also reject a non-finite curvature."""
+    import jax
+    import jax.numpy as jnp
+
+    lo, hi = path.sample_range()
+    th = jnp.linspace(lo, hi, 2001)
+    d2 = np.asarray(jax.vmap(path.d2)(th))
+    if not np.all(np.isfinite(d2)):
+        k = int(np.argmax(~np.isfinite(d2).all(axis=1)))
+        raise C.ConfigError(
+            f"{field}: the second derivative of the path is not finite at theta = {float(th[k]):g}; "
+            "Design 3 needs a C^3 path (Assumption 7)"
+        )
+
+
+def build(sec: C.Section, text: str = "") -> Scenario:
+    case, title = header(sec)
+    ts, settings = build_simulation(sec.section("simulation"))
+    vessels = C.build_vessels(sec.section("vessels"))
+    r = len(vessels)
+    formation, fextra = build_formation(sec.section("formation"), r)
+    psec = sec.section("path")
+    path = C.build_path(psec)
+    check_path_bounds(path, psec.where)
+    U_d = build_speed(sec.section("speed"))
+    gains = build_gains(sec.section("gains"), r)
+    dsec = sec.section("disturbance", None)
+    b = np.zeros(3)
+    if dsec is not None:
+        b = dsec.array("b", (3,))
+        dsec.finish()
+    faults = build_faults(sec.section("faults", None), r)
+    isec = sec.section("initial")
+    eta0 = isec.array("eta", (r, 3))
+    nu0 = isec.array("nu", (r, 3), np.zeros((r, 3)))
+    theta0 = isec.number("theta")
+    zeta0 = isec.array("zeta", (3,))
+    om0 = isec.array("omega_zeta", (3,), np.zeros(3))
+    isec.finish()
+    options = {"coordination_threshold": 1.0, "settle_margin": 100.0}
+    report = sec.section("report", None)
+    if report is not None:
+        options["coordination_threshold"] = report.number("coordination_threshold", 1.0, positive=True)
+        options["settle_margin"] = report.number("settle_margin", 100.0, nonneg=True)
+        report.finish()
+    sec.finish()
+    design = LosManeuvering(
+        vessels=stack(vessels),
+        path=path,
+        formation=formation,
+        U_d=U_d,
+        disturbance=np.asarray(b),
+        faults=faults,
+        **gains,
+        **fextra,
+    )
+    y0 = design.initial_state(eta0, nu0, theta0, zeta0, om0)
+    return Scenario("design3", case, title, design, y0, ts, settings, text, THESIS.get(case, {}), options)
+
+
+# ------------------------------------------------------------------ metrics
+def metrics(sc: Scenario, ds) -> dict:
+    """Documented scalar metrics (README, 'Output format')."""
+    from .. import metrics as M
+
+    t = ds.time.values
+    z1inf = M.inf_norm(ds.z1.values, (1, 2))
+    zt = np.abs(ds.zeta3_tilde.values)
+    e = np.abs(ds.cross_track.values)
+    s = np.abs(ds.along_track.values)
+    s1 = ds.sigma1.values
+    thr = sc.options["coordination_threshold"]
+    t_coord = M.settling_time(t, z1inf, thr)
+    unc = z1inf >= thr
+    after = t >= (t_coord + sc.options["settle_margin"]) if np.isfinite(t_coord) else np.zeros_like(t, bool)
+    dmin, kmin, pair = M.min_distance(ds.eta.values)
+    fv = ds.frame_velocity.values
+    return {
+        "z1_inf_final": float(z1inf[-1]),
+        "zeta3_tilde_final": float(zt[-1]),
+        "cross_track_final": float(e[-1]),
+        "along_track_final": float(s[-1]),
+        "z1_inf_initial": float(z1inf[0]),
+        "coordination_time_s": t_coord,
+        "sigma1_max_while_uncoordinated": float(s1[unc].max()) if unc.any() else 0.0,
+        "frame_start_time_s": M.first_time_below(t, -s1, -0.5),  # sigma_1 >= 0.5: F moves at U_d/2
+        "zeta3_tilde_at_coordination": float(np.interp(t_coord, t, zt)) if np.isfinite(t_coord) else float("nan"),
+        "max_abs_sway_after_coordination": float(np.max(np.abs(ds.nu.values[after, :, 1]))) if after.any() else float("nan"),
+        "max_abs_sway": np.max(np.abs(ds.nu.values[:, :, 1]), axis=0).tolist(),
+        "frame_surge_final": float(fv[-1, 0]),
+        "frame_sway_max_abs_after_coordination": float(np.max(np.abs(fv[after, 1]))) if after.any() else float("nan"),
+        "U_d_final": float(ds.U_d.values[-1]),
+        "min_distance_m": dmin,
+        "min_distance_time_s": float(t[kmin]),
+        "min_distance_pair": list(pair),
+    }
+
+
+def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
+    """(case, quantity, thesis, measured, ok) rows for the reproduction table."""
+    rows = []
+    for key, (thesis, bound) in sc.thesis.items():
+        val = m[key]
+        ok = "" if bound is None else ("yes" if val <= bound else "NO")
+        crit = "" if bound is None else f" (<= {bound:g})"
+        rows.append((sc.case, key + crit, thesis, f"{val:.3g}", ok))
+    thr = sc.options["coordination_threshold"]
+    rows.append((sc.case, f"coordination time |z1|_inf < {thr:g} m", "", f"{m['coordination_time_s']:.0f} s", ""))
+    rows.append((sc.case, "F moves at U_d/2 (sigma_1 >= 0.5) from", "after coordination", f"{m['frame_start_time_s']:.0f} s", ""))
+    rows.append((sc.case, "|zeta3 - psi_los| at coordination", "still large (LOS turn after coordination)", f"{m['zeta3_tilde_at_coordination']:.3g}", ""))
+    rows.append((sc.case, "surge speed of F at end vs U_d", "U_d", f"{m['frame_surge_final']:.4f} vs {m['U_d_final']:.4f}", ""))
+    rows.append((sc.case, "max |sway| per vessel", "", ", ".join(f"{v:.2f}" for v in m["max_abs_sway"]), ""))
+    rows.append((sc.case, "min distance between vessels", "", f"{m['min_distance_m']:.1f} m at {m['min_distance_time_s']:.0f} s", ""))
+    return rows
+
+
+# ------------------------------------------------------------------ figures
+def _path_xy(path, theta):
+    import jax
+    import jax.numpy as jnp
+
+    th = np.asarray(theta)
+    span = np.linspace(th.min() - 300, th.max() + 300, 1200)
+    return np.asarray(jax.vmap(path.position)(jnp.asarray(span)))
+
+
+def figures(sc: Scenario, ds, outdir) -> list[str]:
+    import matplotlib.pyplot as plt
+
+    from .. import plotting as P
+
+    t = ds.time.values
+    files = []
+    d = sc.design
+    eta_d = ds.eta_d.values  # (T, r, 3)
+    n_ships = 9
+
+    def formation_bar(ax, idx):
+        # the "formation bar" of Fig. 3.19: the desired positions eta_di joined by a line
+        for k in idx:
+            ax.plot(eta_d[k, :, 1], eta_d[k, :, 0], "-", color="tab:red", lw=1.5, alpha=0.8)
+            ax.plot(eta_d[k, :, 1], eta_d[k, :, 0], "k.", ms=4)
+        ax.plot(ds.zeta.values[:, 1], ds.zeta.values[:, 0], ":", color="k", lw=0.8, label="zeta (FRP of F)")
+
+    fig, ax = plt.subplots(figsize=(8, 8))
+    P.north_east(ax, ds.eta.values, path_xy=_path_xy(d.path, ds.theta.values), pd=ds.path_point.values,
+                 n_ships=n_ships, extra=formation_bar)
+    ax.set_title(f"{sc.case}: north-east positions and the formation bar (Figs. 3.19, 3.24)", fontsize=10)
+    files.append(P.save(fig, outdir / "north_east.png"))
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    P.log_series(ax, t, {"|z_1|_inf": np.max(np.abs(ds.z1.values), axis=(1, 2)),
+                         "|zeta_3 - psi_los|": ds.zeta3_tilde.values},
+                 title=f"{sc.case}: formation and LOS heading errors (Figs. 3.20, 3.26)")
+    files.append(P.save(fig, outdir / "errors.png"))
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    P.log_series(ax, t, {"|e| cross-track": ds.cross_track.values, "|s| along-track": ds.along_track.values},
+                 ylabel="[m]", title=f"{sc.case}: cross- and along-track errors of F (Fig. 3.21)")
+    files.append(P.save(fig, outdir / "track_errors.png"))
+
+    fig = P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: vessels' ")
+    files.append(P.save(fig, outdir / "speeds.png"))
+
+    fv = ds.frame_velocity.values
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    axes[0].plot(t, fv[:, 0], lw=1.0, label="surge of F")
+    axes[0].plot(t, ds.U_d.values, "k--", lw=0.8, label="U_d")
+    axes[1].plot(t, fv[:, 1], lw=1.0, label="sway of F")
+    axes[0].set_ylabel("u_F [m/s]")
+    axes[1].set_ylabel("v_F [m/s]")
+    axes[1].set_xlabel("time [s]")
+    axes[0].set_title(f"{sc.case}: surge and sway of the formation reference frame F (Fig. 3.23)", fontsize=10)
+    for a in axes:
+        a.grid(True, lw=0.3)
+        a.legend(fontsize=8)
+    files.append(P.save(fig, outdir / "frame_speeds.png"))
+
+    if d.relative_heading:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for i in range(ds.psi_c.values.shape[1]):
+            ax.plot(t, ds.psi_c.values[:, i, 0], color=P.color(i), lw=1.0, label=f"psi_c{i + 1}")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("[rad]")
+        ax.set_title(f"{sc.case}: relative headings from algorithm (3.188)", fontsize=10)
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=8)
+        files.append(P.save(fig, outdir / "relative_headings.png"))
+    return files

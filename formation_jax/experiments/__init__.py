@@ -1,0 +1,1 @@
+"""Experiments built on the pure core: Monte Carlo batches, gain sensitivities, stiffness."""
