@@ -65,7 +65,7 @@ def near_sync_state(rng, d, t):
 _rate_jit = eqx.filter_jit(lyapunov_rate)
 
 
-@pytest.mark.parametrize("r,time_varying", [(3, False), (3, True), (5, True)])
+@pytest.mark.parametrize("r,time_varying", [(3, True), (5, True)])  # the constant case runs below
 def test_exact_lyapunov_derivative_3_46(r, time_varying):
     rng = np.random.default_rng(7 + r + 10 * time_varying)
     for _ in range(4):
@@ -81,7 +81,7 @@ def test_exact_lyapunov_derivative_3_46(r, time_varying):
 
 # ------------------------------------------------------------------ simulated trajectories
 N_SCEN = 4
-TS = jnp.linspace(0.0, 150.0, 151)
+TS = jnp.linspace(0.0, 150.0, 601)  # 0.25 s: the initial zeta transient has a time constant of a few s
 SETTINGS = simulate.SolverSettings(rtol=1e-8, atol=1e-8, max_steps=20_000)
 
 
@@ -131,13 +131,14 @@ def test_V_rate_below_bound_along_trajectories(batch):
     # exact rate at every saved state: (3.46) with equality, so below the bound by -zeta^T D zeta
     np.testing.assert_allclose(V_dot, bound + minus_D, rtol=1e-7, atol=1e-9 * np.abs(bound).max())
     assert np.all(V_dot <= bound + 1e-9 * np.abs(bound).max())
-    # the finite-difference rate of the saved V (a central difference over 2 s) against the exact one,
+    # the finite-difference rate of the saved V (a central difference over 0.5 s) against the exact one,
     # and against the bound signal: the differencing error is O(dt^2 V''') and is measured here by
     # comparing with the exact rate, so the tolerance below is that error, not a free constant
     fd = (V[:, 2:] - V[:, :-2]) / (2 * dt)
     exact = V_dot[:, 1:-1]
     scale = np.abs(V_dot).max(axis=1, keepdims=True)
     fd_err = np.abs(fd - exact)
+    print("max fd error / max|dV/dt|:", (fd_err / scale).max())
     assert np.all(fd_err <= 0.02 * scale), (fd_err / scale).max()
     margin = np.maximum(fd_err, 1e-6 * scale)
     assert np.all(fd <= bound[:, 1:-1] + margin)

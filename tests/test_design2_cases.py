@@ -88,7 +88,7 @@ def test_lyapunov_non_increasing_from_random_states():
     settings = SolverSettings(rtol=1e-9, atol=1e-9)
     tr = eqx.filter_jit(jax.vmap(lambda y0: solve(d, y0, ts, settings)))(batch)
     assert bool(np.all(np.asarray(tr.success)))
-    V = np.asarray(eqx.filter_jit(jax.vmap(jax.vmap(d.lyapunov), in_axes=(None, 0)))(ts, tr.ys))  # (batch, T)
+    V = np.asarray(eqx.filter_jit(jax.vmap(jax.vmap(lambda t, y: d.lyapunov(t, y)), in_axes=(None, 0)))(ts, tr.ys))  # (batch, T)
     rate = np.asarray(
         eqx.filter_jit(jax.vmap(jax.vmap(lambda t, y: d.evaluate(t, y)["lyapunov_rate_bound"]), in_axes=(None, 0)))(ts, tr.ys)
     )
@@ -175,7 +175,7 @@ BAD = [
     ("Gamma not SPD", ("Gamma = [3e4, 3e4, 8e5]", "Gamma = [3e4, -3e4, 8e5]"), "gains.Gamma has eigenvalue -3e+04; expected a symmetric positive definite"),
     ("K_d not SPD", ("K_d = [5e4, 5e4, 2e4]", "K_d = [5e4, 0, 2e4]"), "gains.K_d has eigenvalue 0; expected a symmetric positive definite"),
     ("K_dv not SPD", ("K_dv = [5e4, 5e4, 1e7]", "K_dv = [5e4, 5e4, -1e7]"), "gains.K_dv has eigenvalue -1e+07"),
-    ("K_p not diag(kp,kp,kpsi)", ("K_p = [3e3, 3e3, 6e4]", "K_p = [3e3, 4e3, 6e4]"), "gains.K_p = [3000., 4000., 60000.] is not of the form diag(k_p, k_p, k_psi)"),
+    ("K_p not diag(kp,kp,kpsi)", ("K_p = [3e3, 3e3, 6e4]", "K_p = [3e3, 4e3, 6e4]"), "gains.K_p = diag(3000, 4000, 60000) is not of the form diag(k_p, k_p, k_psi)"),
     ("K_p off-diagonal", ("K_p = [3e3, 3e3, 6e4]", "K_p = [[3e3, 1, 0], [1, 3e3, 0], [0, 0, 6e4]]"), "is not of the form diag(k_p, k_p, k_psi) with k_p, k_psi > 0 that (3.76) requires"),
     ("K_p not positive", ("K_p = [3e3, 3e3, 6e4]", "K_p = [3e3, 3e3, 0]"), "that (3.76) requires"),
     ("K_p Lambda not PD", ("Lambda = [0.1, 0.1, 0.1]", "Lambda = [0.1, 0.1, -0.1]"), "gains.Lambda: K_p Lambda has eigenvalue -6e+03 (symmetric part); (3.77) needs K_p Lambda positive definite"),
@@ -183,7 +183,7 @@ BAD = [
     ("Lambda per vessel wrong count", ("Lambda = [0.1, 0.1, 0.1]", "Lambda = [[0.1, 0.1, 0.1], [0.1, 0.1, 0.1]]"), "gains.Lambda has shape (2, 3); expected a diagonal"),
     ("missing K_p", ("K_p = [3e3, 3e3, 6e4]", ""), "gains.K_p is missing"),
     ("K_d of Design 1 misplaced", ("K_dv = [5e4, 5e4, 1e7]", ""), "gains.K_dv is missing"),
-    ("b wrong shape", ("b = [-1e5, 1e5, 1e6]", "b = [-1e5, 1e5]"), "disturbance.b has shape (2,); expected shape (3,)"),
+    ("b wrong shape", ("b = [-1e5, 1e5, 1e6]", "b = [-1e5, 1e5]"), "disturbance.b has shape (2); expected shape (3)"),
     ("eta_v wrong shape", ("theta = 3300.0", "theta = 3300.0\neta_v = [[0, 0, 0]]"), "initial.eta_v has shape (1, 3); expected shape (3, 3)"),
     ("freeze vessel", ("theta = 3300.0", "theta = 3300.0\n[estimator]\n[[estimator.freeze]]\nvessel = 4\ntime = 1.0"), "estimator.freeze[0].vessel = 4 is not a vessel; expected a number from 1 to 3"),
     ("freeze time", ("theta = 3300.0", "theta = 3300.0\n[estimator]\n[[estimator.freeze]]\nvessel = 1\ntime = -1.0"), "estimator.freeze[0].time = -1.0 must be non-negative"),

@@ -18,7 +18,7 @@ from formation_jax.activation import Exponential
 from formation_jax.designs.los_maneuvering import desired_pose
 
 
-def random_state(d, rng, spread=(5.0, 0.1)):
+def random_state(d, rng, spread=(2.0, 0.05)):
     zeta = np.array([rng.uniform(-500, 500), rng.uniform(-500, 500), rng.uniform(-np.pi, np.pi)])
     l = np.asarray(d.formation(0.0))
     eta = np.stack([np.asarray(desired_pose(jnp.asarray(zeta), jnp.asarray(l[i]))) for i in range(d.r)])

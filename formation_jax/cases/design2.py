@@ -70,9 +70,12 @@ def check_kp(K, field):
     off = K - np.diag(np.diag(K))
     kp, kq, kpsi = np.diag(K)
     if np.any(off != 0) or kp != kq or kp <= 0 or kpsi <= 0 or not np.all(np.isfinite(K)):
+        if np.any(off != 0):
+            shown = "[" + ", ".join("[" + ", ".join(f"{x:g}" for x in row) + "]" for row in K) + "]"
+        else:
+            shown = "diag(" + ", ".join(f"{x:g}" for x in np.diag(K)) + ")"
         raise C.ConfigError(
-            f"{field} = {np.array2string(K if np.any(off != 0) else np.diag(K), separator=', ')} is not of the form "
-            "diag(k_p, k_p, k_psi) with k_p, k_psi > 0 that (3.76) requires"
+            f"{field} = {shown} is not of the form diag(k_p, k_p, k_psi) with k_p, k_psi > 0 that (3.76) requires"
         )
 
 

@@ -75,6 +75,22 @@ def _take(tree, sl):
     return jax.tree_util.tree_map(lambda x: x[sl], tree)
 
 
+@eqx.filter_jit
+def _batched(base, params, y0s, ts, settings, vary, summary):
+    """The compiled batch: cached on (shapes, settings, vary, summary), so repeated
+    calls and all chunks of one call share one compilation."""
+
+    def one(p, y0):
+        d = vary(base, p)
+        tr = solve(d, y0, ts, settings)
+        s = summary(d, tr)
+        s = {k: jnp.where(tr.success, v, jnp.nan) for k, v in s.items()}
+        final = jax.tree_util.tree_map(lambda x: x[-1], tr.ys)
+        return tr.success, tr.num_steps, tr.num_rejected_steps, tr.result_code, s, final
+
+    return jax.vmap(one)(params, y0s)
+
+
 def solve_batch(base, vary, params, y0s, ts, settings: SolverSettings = SolverSettings(), chunk_size=None,
                 summary=default_summary, devices=None) -> BatchResult:
     """Solve N scenarios; see the module docstring."""
@@ -88,16 +104,6 @@ def solve_batch(base, vary, params, y0s, ts, settings: SolverSettings = SolverSe
     C = ((C + nd - 1) // nd) * nd  # a multiple of the device count
     ts = jnp.asarray(ts, dtype=float)
 
-    def one(p, y0):
-        d = vary(base, p)
-        tr = solve(d, y0, ts, settings)
-        s = summary(d, tr)
-        nan = jnp.asarray(jnp.nan)
-        s = {k: jnp.where(tr.success, v, nan) for k, v in s.items()}
-        final = jax.tree_util.tree_map(lambda x: x[-1], tr.ys)
-        return tr.success, tr.num_steps, tr.num_rejected_steps, tr.result_code, s, final
-
-    fn = eqx.filter_jit(jax.vmap(one))
     sharding = None
     if nd > 1:
         mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
@@ -113,7 +119,7 @@ def solve_batch(base, vary, params, y0s, ts, settings: SolverSettings = SolverSe
         if sharding is not None:
             p_c = jax.device_put(p_c, sharding)
             y_c = jax.device_put(y_c, sharding)
-        o = fn(p_c, y_c)
+        o = _batched(base, p_c, y_c, ts, settings, vary, summary)
         o = jax.tree_util.tree_map(lambda x: np.asarray(x)[: hi - lo], o)
         outs.append(o)
     wall = time.perf_counter() - start

@@ -1,0 +1,130 @@
+"""formation_jax.simulate.solve under vmap and grad, and per-scenario failure reporting."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import helpers_design1 as h
+from formation_jax import simulate
+
+TS = jnp.linspace(0.0, 60.0, 13)
+SETTINGS = simulate.SolverSettings(rtol=1e-8, atol=1e-8, max_steps=4096)
+
+
+def initial_states():
+    """The D1-1 state and two perturbations of it (positions by up to 30 m, headings by 0.5 rad)."""
+    d = h.design1()
+    y = h.d11_state(d)
+    rng = np.random.default_rng(5)
+    out = [y]
+    for _ in range(2):
+        eta = np.asarray(y["eta"]) + np.column_stack([rng.uniform(-30, 30, 3), rng.uniform(-30, 30, 3),
+                                                      rng.uniform(-0.5, 0.5, 3)])
+        nu = rng.normal(0, 0.5, (3, 3)) * np.array([1.0, 1.0, 0.01])
+        out.append(d.initial_state(eta, nu, float(y["theta"]) + rng.uniform(-100, 100)))
+    return d, out
+
+
+def stack(trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def index(tree, i):
+    return jax.tree_util.tree_map(lambda x: x[i] if hasattr(x, "shape") and x.ndim else x, tree)
+
+
+_solve = eqx.filter_jit(simulate.solve)
+_batched = eqx.filter_jit(eqx.filter_vmap(simulate.solve, in_axes=(None, 0, None, None)))
+
+
+@pytest.fixture(scope="module")
+def runs():
+    d, ys = initial_states()
+    single = [_solve(d, y, TS, SETTINGS) for y in ys]
+    batch = _batched(d, stack(ys), TS, SETTINGS)
+    return d, ys, single, batch
+
+
+def assert_traj_equal(a, b, rtol=1e-10):
+    for key in ("eta", "nu", "theta"):
+        x, y = np.asarray(a.ys[key]), np.asarray(b.ys[key])
+        scale = np.abs(y).max() + 1e-12
+        assert np.abs(x - y).max() <= rtol * scale, (key, np.abs(x - y).max(), scale)
+
+
+def test_vmap_equals_unbatched(runs):
+    d, ys, single, batch = runs
+    assert np.asarray(batch.success).shape == (3,)
+    assert np.all(np.asarray(batch.success))
+    for i, s in enumerate(single):
+        assert bool(s.success)
+        assert_traj_equal(index(batch, i), s)
+        assert int(batch.num_steps[i]) == int(s.num_steps)
+    # the three scenarios really are different
+    assert np.abs(np.asarray(batch.ys["eta"][0, -1] - batch.ys["eta"][1, -1])).max() > 1.0
+
+
+def test_batch_with_a_failed_scenario(runs):
+    """A NaN initial state fails on its own: success False for it, the others as if solved alone."""
+    d, ys, single, _ = runs
+    bad = dict(ys[1])
+    bad["eta"] = bad["eta"].at[0, 0].set(jnp.nan)
+    batch = _batched(d, stack([ys[0], bad, ys[2]]), TS, SETTINGS)
+    np.testing.assert_array_equal(np.asarray(batch.success), [True, False, True])
+    assert simulate.failure_reason(index(batch, 1)) != ""
+    assert simulate.failure_reason(index(batch, 0)) == ""
+    assert_traj_equal(index(batch, 0), single[0])
+    assert_traj_equal(index(batch, 2), single[2])
+
+
+def test_batch_with_max_steps_reached_in_one_scenario(runs):
+    """max_steps too small for the one scenario whose gains make it stiff: only that one fails."""
+    d, ys, single, _ = runs
+    stiff = eqx.tree_at(lambda m: m.K_d, d, d.K_d * 300.0)
+    designs = stack([d, stiff, d])
+    few = simulate.SolverSettings(rtol=1e-8, atol=1e-8, max_steps=int(max(int(s.num_steps) for s in single) * 2))
+    run = eqx.filter_jit(eqx.filter_vmap(simulate.solve, in_axes=(0, 0, None, None)))
+    batch = run(designs, stack([ys[0], ys[1], ys[2]]), TS, few)
+    np.testing.assert_array_equal(np.asarray(batch.success), [True, False, True])
+    assert "max_steps" in simulate.failure_reason(index(batch, 1))
+    assert_traj_equal(index(batch, 0), single[0])
+    assert_traj_equal(index(batch, 2), single[2])
+
+
+# ------------------------------------------------------------------ gradients
+T_GRAD = jnp.array([0.0, 20.0])
+GRAD_SETTINGS = simulate.SolverSettings(rtol=1e-11, atol=1e-11, max_steps=4096)
+
+
+def metric(d, y0, kd_scale, a11):
+    """A scalar of the final state: squared synchronization errors plus squared velocities at t = 20 s."""
+    d = eqx.tree_at(lambda m: (m.K_d, m.A), d, (d.K_d * kd_scale, d.A.at[0, 0].set(a11)))
+    traj = simulate.solve(d, y0, T_GRAD, GRAD_SETTINGS)
+    eta, nu = traj.ys["eta"][-1], traj.ys["nu"][-1]
+    z = d.sync_errors(d.frp(eta, T_GRAD[-1]))
+    return jnp.sum(z[:, :2] ** 2) + 1e4 * jnp.sum(z[:, 2] ** 2) + jnp.sum(nu[:, :2] ** 2)
+
+
+def test_grad_matches_central_finite_differences(runs):
+    """Reverse-mode gradient through diffeqsolve (discretize-then-optimize) against central differences.
+
+    Tolerance: the solve runs at rtol = atol = 1e-11, so the solution (and the metric) carries a
+    relative error of ~1e-9 that changes non-smoothly with the step-size sequence; with steps
+    h = 1e-4 (relative) the differencing noise is ~1e-9 / 1e-4 = 1e-5 and the truncation error
+    O(h^2) ~ 1e-8, so 1e-4 relative leaves a factor ~10 of margin.
+    """
+    d, ys, _, _ = runs
+    y0 = ys[1]
+    kd, a11 = 1.0, float(d.A[0, 0])
+    f = eqx.filter_jit(metric)
+    g_kd, g_a = eqx.filter_jit(jax.grad(metric, argnums=(2, 3)))(d, y0, kd, a11)
+    hk, ha = 1e-4 * kd, 1e-4 * abs(a11)
+    fd_kd = (f(d, y0, kd + hk, a11) - f(d, y0, kd - hk, a11)) / (2 * hk)
+    fd_a = (f(d, y0, kd, a11 + ha) - f(d, y0, kd, a11 - ha)) / (2 * ha)
+    print(f"metric {float(f(d, y0, kd, a11)):.6e}  dJ/dK_d-scale {float(g_kd):.8e} (fd {float(fd_kd):.8e})  "
+          f"dJ/dA_11 {float(g_a):.8e} (fd {float(fd_a):.8e})")
+    assert np.isfinite(float(g_kd)) and abs(float(g_kd)) > 0
+    np.testing.assert_allclose(float(g_kd), float(fd_kd), rtol=1e-4)
+    np.testing.assert_allclose(float(g_a), float(fd_a), rtol=1e-4)
