@@ -5,6 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def _cell(x) -> str:
+    """A markdown table cell: pipes inside it are escaped."""
+    return str(x).replace("|", "\\|")
+
+
 def write_summary(entries, path) -> str:
     """entries: list of (config stem, Scenario, metrics)."""
     lines = [
@@ -18,7 +23,7 @@ def write_summary(entries, path) -> str:
     ]
     for stem, sc, m in entries:
         for row in sc.module.summary_rows(sc, m):
-            lines.append("| " + " | ".join(str(x) for x in row) + " |")
+            lines.append("| " + " | ".join(_cell(x) for x in row) + " |")
     lines += ["", "## Solver statistics", "", "| case | config | solver | steps | rejected | wall time [s] (incl. compile) | success |", "|---|---|---|---|---|---|---|"]
     for stem, sc, m in entries:
         s = m["solver"]

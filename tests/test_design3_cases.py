@@ -48,9 +48,12 @@ def test_d31_frame_moves_only_after_coordination(d31):
     s1 = ds.sigma1.values
     zt = np.abs(ds.zeta3_tilde.values)
     m = res.metrics
-    # while the vessels are out of formation (|z1|_inf >= 1 m) the nominal motion
-    # U_d sigma_1 of F is off ...
-    assert m["sigma1_max_while_uncoordinated"] < 1e-2
+    # while the vessels are out of formation the nominal motion U_d sigma_1 of F is off:
+    # F is driven less than 10 m before |z1|_inf < 1 m, and ~2800 m after ...
+    assert m["frame_travel_before_coordination_m"] < 10.0
+    after = (t > m["coordination_time_s"])
+    travel_after = np.sum(3.0 * s1[after][1:] * np.diff(t[after]))
+    assert travel_after > 2000.0
     # ... the LOS turn of F has not started (zeta3_tilde still about its initial value) ...
     t_c = m["coordination_time_s"]
     assert 20.0 < t_c < 400.0

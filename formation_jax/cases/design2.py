@@ -35,7 +35,7 @@ THESIS = {
         "z_inf_final": ("~1e-7 (Fig. 3.14)", 1e-6),
         "q_inf_final": ("~1e-5 (Fig. 3.14)", 1e-4),
         "s1_inf_final": ("~1e-7 (Fig. 3.15)", 1e-6),
-        "b_tilde_inf_final": ("~1e-2 vs |b| = 1e6 (Fig. 3.16)", 1e-2),
+        "b_tilde_inf_final": ("~1e-2, against b of size 1e6 (Fig. 3.16)", 1e-2),
         "surge2_error_final": ("u_2 -> U_d = 4 m/s (Fig. 3.17a)", 1e-4),
     },
 }
@@ -214,11 +214,11 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
         ok = "" if bound is None else ("yes" if val <= bound else "NO")
         crit = "" if bound is None else f" (<= {bound:g})"
         rows.append((sc.case, key + crit, thesis, f"{val:.3g}", ok))
-    rows.append((sc.case, "|s_1i|_inf at end per vessel", "~1e-7", ", ".join(f"{v:.2g}" for v in m["s1_inf_final_per_vessel"]), ""))
-    rows.append((sc.case, "|b_tilde_i|_inf at end per vessel", "~1e-2", ", ".join(f"{v:.2g}" for v in m["b_tilde_inf_final_per_vessel"]), ""))
-    rows.append((sc.case, "|b_tilde|_inf / |b|_inf at end", "~1e-8", f"{m['b_tilde_relative_final']:.2g}", ""))
+    rows.append((sc.case, "inf-norm of s_1i at end, per vessel", "~1e-7", ", ".join(f"{v:.2g}" for v in m["s1_inf_final_per_vessel"]), ""))
+    rows.append((sc.case, "inf-norm of b_tilde_i at end, per vessel", "~1e-2", ", ".join(f"{v:.2g}" for v in m["b_tilde_inf_final_per_vessel"]), ""))
+    rows.append((sc.case, "inf-norm of b_tilde relative to b, at end", "~1e-8", f"{m['b_tilde_relative_final']:.2g}", ""))
     rows.append((sc.case, "surge speed of vessel 2 at end vs U_d", "converges to U_d", f"{m['surge_final'][min(1, len(m['surge_final']) - 1)]:.6f} vs {m['U_d_final']:.4f}", ""))
-    rows.append((sc.case, "coordination time |z|_inf < %g" % sc.options["coordination_threshold"], "", f"{m['coordination_time_s']:.0f} s", ""))
+    rows.append((sc.case, "coordination time (inf-norm of z < %g)" % sc.options["coordination_threshold"], "", f"{m['coordination_time_s']:.0f} s", ""))
     rows.append((sc.case, "V (3.93): initial, final, max increase between saves", "non-increasing (3.96)", f"{m['lyapunov_initial']:.3g}, {m['lyapunov_final']:.2g}, {m['lyapunov_max_increase']:.2g}", ""))
     rows.append((sc.case, "min distance between vessels", "", f"{m['min_distance_m']:.1f} m at {m['min_distance_time_s']:.0f} s", ""))
     return rows

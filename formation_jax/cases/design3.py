@@ -29,7 +29,7 @@ THESIS = {
         "zeta3_tilde_final": ("~1e-5 (Fig. 3.20b)", 1e-4),
         "cross_track_final": ("~1e-3 (Fig. 3.21)", 1e-2),
         "along_track_final": ("~1e-2 (Fig. 3.21)", 1e-1),
-        "sigma1_max_while_uncoordinated": ("F moves only after |z1|_inf converged (Fig. 3.20, 3.23)", 1e-2),
+        "frame_travel_before_coordination_m": ("F moves only after |z1|_inf converged (Figs. 3.20, 3.23)", 10.0),
     },
     "D3-2": {
         "max_abs_sway_after_coordination": ("no sway shortly after coordination (Fig. 3.25b)", 0.05),
@@ -229,6 +229,8 @@ def metrics(sc: Scenario, ds) -> dict:
         "z1_inf_initial": float(z1inf[0]),
         "coordination_time_s": t_coord,
         "sigma1_max_while_uncoordinated": float(s1[unc].max()) if unc.any() else 0.0,
+        # distance F is driven by its nominal motion U_d sigma_1 (3.153) before |z1|_inf < threshold
+        "frame_travel_before_coordination_m": _travel(t, ds.U_d.values * s1, t_coord),
         "frame_start_time_s": M.first_time_below(t, -s1, -0.5),  # sigma_1 >= 0.5: F moves at U_d/2
         "zeta3_tilde_at_coordination": float(np.interp(t_coord, t, zt)) if np.isfinite(t_coord) else float("nan"),
         "max_abs_sway_after_coordination": float(np.max(np.abs(ds.nu.values[after, :, 1]))) if after.any() else float("nan"),
@@ -240,6 +242,16 @@ def metrics(sc: Scenario, ds) -> dict:
         "min_distance_time_s": float(t[kmin]),
         "min_distance_pair": list(pair),
     }
+
+
+def _travel(t, speed, t_end):
+    if not np.isfinite(t_end):
+        t_end = t[-1]
+    k = t <= t_end
+    if k.sum() < 2:
+        return 0.0
+    tt, vv = t[k], speed[k]
+    return float(np.sum(0.5 * (vv[1:] + vv[:-1]) * np.diff(tt)))
 
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
