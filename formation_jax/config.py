@@ -16,7 +16,6 @@ import math
 import operator
 import tomllib
 from pathlib import Path as _FsPath
-from typing import Any
 
 import numpy as np
 

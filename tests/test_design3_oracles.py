@@ -500,3 +500,38 @@ def test_delta_3162_from_the_blocks():
         rhs = rhs - (v.damping(nu[i]) + v.coriolis(nu[i])) @ al[i]
         md.append(jnp.linalg.solve(v.M, rhs))
     close(jnp.stack(md), delta, rtol=1e-7)
+
+
+def test_jit_vmap_grad_and_finite_jacobian_with_heading_filter():
+    """The design is pure: vmap over states, grad in a gain; and the Jacobian used by the
+    implicit solver stays finite with the (3.188) filter where the direction of v_di* is
+    undefined (sigma_1 underflows to 0 at the D3-2 initial state, vessel 2 sits at the FRP)."""
+    from helpers_design3 import case2
+    from jax.flatten_util import ravel_pytree
+
+    d = make_design()
+    states = random_states(d, 3, seed=3)
+    ys = {
+        "eta": jnp.stack([s[1] for s in states]),
+        "nu": jnp.stack([s[2] for s in states]),
+        "theta": jnp.stack([s[3] for s in states]),
+        "zeta": jnp.stack([s[0] for s in states]),
+        "omega_zeta": jnp.zeros((3, 3)),
+    }
+    batched = eqx.filter_jit(jax.vmap(lambda y: d.vector_field(T_EVAL, y)))(ys)
+    one = eqx.filter_jit(lambda y: d.vector_field(T_EVAL, y))(jax.tree_util.tree_map(lambda a: a[1], ys))
+    for k in one:
+        np.testing.assert_allclose(np.asarray(batched[k][1]), np.asarray(one[k]), rtol=1e-12, atol=1e-12)
+    y1 = jax.tree_util.tree_map(lambda a: a[0], ys)
+    g = eqx.filter_jit(
+        jax.grad(lambda Kd: eqx.tree_at(lambda m: m.K_d, d, Kd).evaluate(T_EVAL, y1)["tau"].sum())
+    )(d.K_d)
+    assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
+
+    d2, y2 = case2()
+    x, unravel = ravel_pytree(y2)
+    Jac = eqx.filter_jit(lambda d2, x: jax.jacfwd(lambda z: ravel_pytree(d2.vector_field(0.0, unravel(z)))[0])(x))(
+        d2, x
+    )
+    assert Jac.shape == (43, 43)
+    assert np.all(np.isfinite(np.asarray(Jac)))

@@ -111,7 +111,7 @@ def test_acceleration_solves_2_9b(nu, psi, tau, b):
     if abs(b[0]) > 1.0:
         d = np.asarray(V.acceleration(np.pi / 2, jnp.asarray(nu), jnp.asarray(tau), jnp.asarray([b[0], 0.0, 0.0])))
         np.testing.assert_allclose(M @ (d - np.asarray(V.acceleration(np.pi / 2, jnp.asarray(nu), jnp.asarray(tau)))),
-                                   [0.0, -b[0], 0.0], rtol=0, atol=1e-9 * abs(b[0]))
+                                   [0.0, -b[0], 0.0], rtol=0, atol=1e-12 * scale)
 
 
 def test_kinematics_and_stack():

@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 
 from .. import config as C
-from ..activation import One
 from ..designs.group_agreement import GroupAgreement
 from ..faults import Blackout, NoFaults
 from ..speed import SpeedAssignment

@@ -58,6 +58,7 @@ import jax.numpy as jnp
 from ..faults import NoFaults
 from ..kinematics import angle_error, rotation
 from ..vessel import Vessel
+from .common import Design, quadratic_sum
 from .group_agreement import GroupAgreement
 
 
@@ -65,12 +66,7 @@ def _one(t):
     return jnp.ones_like(t)
 
 
-def _quad(x, M):
-    """sum_i x_i^T M_i x_i for stacked x (r, 3), M (r, 3, 3)."""
-    return jnp.sum(jnp.einsum("ri,rij,rj->r", x, M, x))
-
-
-class ClosedLoopGuidance(eqx.Module):
+class ClosedLoopGuidance(Design):
     """Design 2 (Sec. 3.3, Table 3.2).
 
     `guidance` is Design 1 run on the virtual vessels: its `vessels` are the
@@ -167,21 +163,14 @@ class ClosedLoopGuidance(eqx.Module):
         eta, nu, eta_v, nu_v, theta, b_hat = y["eta"], y["nu"], y["eta_v"], y["nu_v"], y["theta"], y["b_hat"]
         idx = jnp.arange(self.r)
         Rs = jax.vmap(rotation)(eta[:, 2])
-        Rvs = jax.vmap(rotation)(eta_v[:, 2])
         eta_dot = jnp.einsum("rij,rj->ri", Rs, nu)
-        eta_v_dot = jnp.einsum("rij,rj->ri", Rvs, nu_v)
 
-        # guidance system: Design 1 on the virtual vessels (3.85)-(3.87)
-        x0 = g.frp(eta_v, t)
-        z = g.sync_errors(x0)
-        q = g.path_error(x0[g.leader], theta)
-        v_d, v_d_dot, theta_dot = g.guidance_rates(eta_v, eta_v_dot, theta, t)
-        alpha = g.synchronization_input(eta_v, z)
+        # guidance system: Design 1 on the virtual vessels (3.83)-(3.87), delta_vi (3.94) added to alpha_i
         s1 = jax.vmap(self.tracking_error)(eta, eta_v)
         delta_v = jax.vmap(self.attraction)(eta, eta_v, self.K_p, s1)
-        tau_v, nu_v_dot, zeta = jax.vmap(g.vessel_law, in_axes=(0, 0, 0, 0, None, None, 0, None, 0))(
-            g.vessels, g.K_d, eta_v, nu_v, v_d, v_d_dot, alpha + delta_v, t, idx
-        )
+        c = g.coordination(t, eta_v, nu_v, theta, extra_input=delta_v)
+        tau_v, nu_v_dot, zeta, v_d, v_d_dot = c["tau_command"], c["nu_dot"], c["zeta"], c["v_d"], c["v_d_dot"]
+        z = c["z"]
 
         # tracking controllers (3.80), (3.81)
         tau_cmd, s1, s2, nu_r = jax.vmap(
@@ -198,60 +187,41 @@ class ClosedLoopGuidance(eqx.Module):
         )
 
         b_tilde = b_hat - self.disturbance[None, :]
-        s1a, s2a, ba = g.activations(z, q)
         # V of (3.93), with b_tilde from the true b (a diagnostic only)
         V = (
-            jnp.sum(jax.vmap(g.potential)(z))
-            + 0.5 * _quad(zeta, g.vessels.M)
-            + 0.5 * _quad(s1, self.K_p)
-            + 0.5 * _quad(s2, self.vessels.M)
-            + 0.5 * jnp.sum(jnp.einsum("ri,rij,rj->r", b_tilde, jnp.linalg.inv(self.Gamma), b_tilde))
+            g.sync_lyapunov(z, zeta)
+            + 0.5 * quadratic_sum(s1, self.K_p)
+            + 0.5 * quadratic_sum(s2, self.vessels.M)
+            + 0.5 * quadratic_sum(b_tilde, jnp.linalg.inv(self.Gamma))
         )
         # (3.96): V_dot <= -sum(zeta^T K_dv zeta + s1^T K_p Lambda s1 + s2^T K_d s2)
         V_dot_bound = -(
-            _quad(zeta, g.K_d) + _quad(s1, jnp.einsum("rij,rjk->rik", self.K_p, self.Lambda)) + _quad(s2, self.K_d)
+            quadratic_sum(zeta, g.K_d)
+            + quadratic_sum(s1, jnp.einsum("rij,rjk->rik", self.K_p, self.Lambda))
+            + quadratic_sum(s2, self.K_d)
         )
         return {
             "derivative": {
                 "eta": eta_dot,
                 "nu": nu_dot,
-                "eta_v": eta_v_dot,
+                "eta_v": c["eta_dot"],
                 "nu_v": nu_v_dot,
-                "theta": theta_dot,
+                "theta": c["theta_dot"],
                 "b_hat": b_hat_dot,
             },
             "tau": tau,
             "tau_command": tau_cmd,
             "tau_v": tau_v,
-            "x0": x0,
-            "z": z,
-            "q": q,
-            "zeta": zeta,
+            **c["signals"],
             "s1": s1,
             "s2": s2,
             "nu_r": nu_r,
             "delta_v": delta_v,
             "b_tilde": b_tilde,
             "estimating": estimating.astype(float),
-            "v_d": v_d,
-            "theta_dot": theta_dot,
-            "v_s": g.speed.v_s(theta, t),
-            "path_speed": theta_dot * g.path.speed_norm(theta),  # speed of p_d(theta) [m/s]
-            "p_d": g.path(theta),
-            "U_d": g.speed.U_d(t),
-            "sigma1": s1a,
-            "sigma2": s2a,
-            "beta": ba,
             "lyapunov": V,
             "lyapunov_rate_bound": V_dot_bound,
         }
-
-    def vector_field(self, t, y, args=None):
-        return self.evaluate(t, y)["derivative"]
-
-    def lyapunov(self, t, y):
-        """V of (3.93) with b_tilde_i = b_hat_i - b."""
-        return self.evaluate(t, y)["lyapunov"]
 
     @property
     def jump_times(self):

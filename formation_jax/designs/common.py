@@ -4,8 +4,30 @@ vessel's own acceleration without an algebraic loop ((3.59)-(3.61))."""
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+
+
+class Design(eqx.Module):
+    """Base of the designs: subclasses implement `evaluate(t, y) -> dict` with the
+    state derivative under "derivative" and the Lyapunov function under "lyapunov"."""
+
+    def evaluate(self, t, y):
+        raise NotImplementedError
+
+    def vector_field(self, t, y, args=None):
+        """The closed-loop right-hand side dy/dt (diffrax's ODETerm signature)."""
+        return self.evaluate(t, y)["derivative"]
+
+    def lyapunov(self, t, y):
+        """The design's Lyapunov function at (t, y)."""
+        return self.evaluate(t, y)["lyapunov"]
+
+
+def quadratic_sum(x, W):
+    """sum_i x_i^T W_i x_i for x (r, n) and W (r, n, n)."""
+    return jnp.sum(jnp.einsum("ri,rij,rj->r", x, W, x))
 
 
 def along(f, primals, tangents):

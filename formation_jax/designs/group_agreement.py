@@ -37,14 +37,14 @@ from ..paths import Path
 from ..schedules import Schedule
 from ..speed import SpeedAssignment
 from ..vessel import Vessel
-from .common import resolve_acceleration
+from .common import Design, quadratic_sum, resolve_acceleration
 
 
 def _one(t):
     return jnp.ones_like(t)
 
 
-class GroupAgreement(eqx.Module):
+class GroupAgreement(Design):
     """Design 1 (Sec. 3.2). All fields are gains/scenario data (pytree leaves),
     except `leader` (0-based index of the acting leader j*)."""
 
@@ -154,9 +154,14 @@ class GroupAgreement(eqx.Module):
         return tau, nu_dot, zeta
 
     # ------------------------------------------------------------- closed loop
-    def evaluate(self, t, y):
-        """Every signal of the closed loop at (t, y): derivatives and diagnostics."""
-        eta, nu, theta = y["eta"], y["nu"], y["theta"]
+    def coordination(self, t, eta, nu, theta, extra_input=None):
+        """Design 1's guidance (3.19)-(3.22) and vessel laws (3.9) for vessels at (eta, nu).
+
+        `extra_input` (r, 3) is added to alpha_i in every vessel law: Design 2 passes
+        its attraction term delta_vi (3.83) here. Returns a dict with the kinematics
+        (eta_dot), the guidance (x0, z, q, v_d, v_d_dot, theta_dot), the commanded tau,
+        the model acceleration nu_dot of (3.60), zeta, and the diagnostic `signals`.
+        """
         Rs = jax.vmap(rotation)(eta[:, 2])
         eta_dot = jnp.einsum("rij,rj->ri", Rs, nu)
         x0 = self.frp(eta, t)
@@ -164,22 +169,12 @@ class GroupAgreement(eqx.Module):
         q = self.path_error(x0[self.leader], theta)
         v_d, v_d_dot, theta_dot = self.guidance_rates(eta, eta_dot, theta, t)
         alpha = self.synchronization_input(eta, z)
-        tau_cmd, _, zeta = jax.vmap(self.vessel_law, in_axes=(0, 0, 0, 0, None, None, 0, None, 0))(
-            self.vessels, self.K_d, eta, nu, v_d, v_d_dot, alpha, t, jnp.arange(self.r)
-        )
-        tau = self.faults.apply(t, tau_cmd, eta, nu)
-        nu_dot = jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, self.disturbance))(
-            self.vessels, eta[:, 2], nu, tau
+        inputs = alpha if extra_input is None else alpha + extra_input
+        tau, nu_dot, zeta = jax.vmap(self.vessel_law, in_axes=(0, 0, 0, 0, None, None, 0, None, 0))(
+            self.vessels, self.K_d, eta, nu, v_d, v_d_dot, inputs, t, jnp.arange(self.r)
         )
         s1, s2, b = self.activations(z, q)
-        V = jnp.sum(jax.vmap(self.potential)(z)) + 0.5 * jnp.sum(
-            jnp.einsum("ri,rij,rj->r", zeta, self.vessels.M, zeta)
-        )
-        V_dot_bound = -jnp.sum(jnp.einsum("ri,rij,rj->r", zeta, self.K_d, zeta))
-        return {
-            "derivative": {"eta": eta_dot, "nu": nu_dot, "theta": theta_dot},
-            "tau": tau,
-            "tau_command": tau_cmd,
+        signals = {
             "x0": x0,
             "z": z,
             "q": q,
@@ -193,16 +188,30 @@ class GroupAgreement(eqx.Module):
             "sigma1": s1,
             "sigma2": s2,
             "beta": b,
-            "lyapunov": V,
-            "lyapunov_rate_bound": V_dot_bound,
         }
+        return {"eta_dot": eta_dot, "theta_dot": theta_dot, "tau_command": tau, "nu_dot": nu_dot, "zeta": zeta,
+                "z": z, "q": q, "v_d": v_d, "v_d_dot": v_d_dot, "signals": signals}
 
-    def vector_field(self, t, y, args=None):
-        return self.evaluate(t, y)["derivative"]
-
-    def lyapunov(self, t, y):
+    def sync_lyapunov(self, z, zeta):
         """V_{z,zeta} of (3.44): sum_k P_k(z_k) + sum_i 1/2 zeta_i^T M_i zeta_i."""
-        return self.evaluate(t, y)["lyapunov"]
+        return jnp.sum(jax.vmap(self.potential)(z)) + 0.5 * quadratic_sum(zeta, self.vessels.M)
+
+    def evaluate(self, t, y):
+        """Every signal of the closed loop at (t, y): derivatives and diagnostics."""
+        eta, nu, theta = y["eta"], y["nu"], y["theta"]
+        c = self.coordination(t, eta, nu, theta)
+        tau = self.faults.apply(t, c["tau_command"], eta, nu)
+        nu_dot = jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, self.disturbance))(
+            self.vessels, eta[:, 2], nu, tau
+        )
+        return {
+            "derivative": {"eta": c["eta_dot"], "nu": nu_dot, "theta": c["theta_dot"]},
+            "tau": tau,
+            "tau_command": c["tau_command"],
+            **c["signals"],
+            "lyapunov": self.sync_lyapunov(c["z"], c["zeta"]),
+            "lyapunov_rate_bound": -quadratic_sum(c["zeta"], self.K_d),  # (3.46)
+        }
 
     @property
     def jump_times(self):
