@@ -100,6 +100,43 @@ def speeds(nu, t, labels=None, title_prefix=""):
     return fig
 
 
+def path_xy(path, theta, n=800):
+    """Points of the path for plotting: one period of a periodic path, else the
+    visited theta range with a margin."""
+    import jax
+
+    lo, hi = path.sample_range()
+    th = np.asarray(theta)
+    if not (hasattr(path, "k") or hasattr(path, "wavelength")) or hi - lo < np.ptp(th):
+        lo, hi = th.min() - 0.1 * max(np.ptp(th), 100.0), th.max() + 0.1 * max(np.ptp(th), 100.0)
+    return np.asarray(jax.vmap(path.position)(np.linspace(lo, hi, n)))
+
+
+def sync_path_errors(ds, outfile, title):
+    """|z|_inf and |q|_inf on a log scale (Figs. 3.7a, 3.9a, 3.14)."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    log_series(
+        ax,
+        ds.time.values,
+        {"|z|_inf": np.max(np.abs(ds.z.values), axis=(1, 2)), "|q|_inf": np.max(np.abs(ds.q.values), axis=1)},
+        title=title,
+    )
+    return save(fig, outfile)
+
+
+def per_vessel_log(t, vals, title, outfile):
+    """One log-scale panel per vessel of vals (T, r) (Figs. 3.15, 3.16)."""
+    fig, axes = plt.subplots(vals.shape[1], 1, figsize=(8, 2.2 * vals.shape[1]), sharex=True, squeeze=False)
+    for i in range(vals.shape[1]):
+        ax = axes[i, 0]
+        ax.semilogy(t, np.maximum(vals[:, i], 1e-16), color=color(i), lw=1.0)
+        ax.set_ylabel(f"vessel {i + 1}", fontsize=8)
+        ax.grid(True, which="both", lw=0.3)
+    axes[0, 0].set_title(title, fontsize=10)
+    axes[-1, 0].set_xlabel("time [s]")
+    return save(fig, outfile)
+
+
 def save(fig, path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)

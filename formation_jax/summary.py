@@ -10,6 +10,17 @@ def _cell(x) -> str:
     return str(x).replace("|", "\\|")
 
 
+def threshold_rows(sc, m: dict) -> list[tuple]:
+    """Rows for the case's thesis-reported quantities (sc.thesis: key -> (text, bound))."""
+    rows = []
+    for key, (thesis, bound) in sc.thesis.items():
+        val = m[key]
+        ok = "" if bound is None else ("yes" if val <= bound else "NO")
+        crit = "" if bound is None else f" (<= {bound:g})"
+        rows.append((sc.case, key + crit, thesis, f"{val:.3g}", ok))
+    return rows
+
+
 def write_summary(entries, path) -> str:
     """entries: list of (config stem, Scenario, metrics)."""
     lines = [

@@ -1,12 +1,12 @@
 """formation_jax.simulate.solve under vmap and grad, and per-scenario failure reporting."""
 
 import equinox as eqx
+import helpers_design1 as h
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import helpers_design1 as h
 from formation_jax import simulate
 
 TS = jnp.linspace(0.0, 60.0, 13)

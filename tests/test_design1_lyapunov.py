@@ -12,12 +12,12 @@ trajectories (random initial states and random gains, vmapped: one compile) V ne
 import math
 
 import equinox as eqx
+import helpers_design1 as h
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import helpers_design1 as h
 from formation_jax import simulate
 from formation_jax.activation import Exponential, QuadraticPotential
 from formation_jax.kinematics import rotation

@@ -15,12 +15,12 @@ the derivation (3.9) has C f_2i + M f_2i_dot, which the oracle uses.
 import math
 
 import equinox as eqx
+import helpers_design1 as h
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import helpers_design1 as h
 from formation_jax.activation import Exponential
 from formation_jax.kinematics import rotation
 
@@ -187,8 +187,8 @@ def code_side(d, t, y, nu_dot_probe):
 
     def f1_rates(e, ed, edd, i):
         """(f_1i_dot, f_1i_ddot) along eta(s) = e + s ed + s^2/2 edd, t + s: nested jvp."""
-        F = lambda s: d.f1(e + s * ed + 0.5 * s**2 * edd, t + s, i)  # noqa: E731
-        dF = lambda s: jax.jvp(F, (s,), (one,))[1]  # noqa: E731
+        F = lambda s: d.f1(e + s * ed + 0.5 * s**2 * edd, t + s, i)
+        dF = lambda s: jax.jvp(F, (s,), (one,))[1]
         return dF(0.0 * t), jax.jvp(dF, (0.0 * t,), (one,))[1]
 
     eta_ddot = jnp.einsum("rij,rj->ri", Rs, nu_dot_probe) + jnp.einsum(

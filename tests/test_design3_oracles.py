@@ -533,5 +533,5 @@ def test_jit_vmap_grad_and_finite_jacobian_with_heading_filter():
     Jac = eqx.filter_jit(lambda d2, x: jax.jacfwd(lambda z: ravel_pytree(d2.vector_field(0.0, unravel(z)))[0])(x))(
         d2, x
     )
-    assert Jac.shape == (43, 43)
+    assert Jac.shape == (34, 34)
     assert np.all(np.isfinite(np.asarray(Jac)))

@@ -58,7 +58,7 @@ def check_against(path, x, y, th, rtol=1e-11):
     p = np.asarray(path(jnp.float64(th)))
     d1 = np.asarray(path.d1(jnp.float64(th)))
     d2 = np.asarray(path.d2(jnp.float64(th)))
-    scale = lambda v: rtol * (1 + np.abs(v))  # noqa: E731
+    scale = lambda v: rtol * (1 + np.abs(v))
     np.testing.assert_allclose(p, [x[0], y[0], psi], rtol=0, atol=scale(np.array([x[0], y[0], psi])).max())
     np.testing.assert_allclose(d1, [x[1], y[1], psi1], rtol=rtol, atol=1e-14)
     np.testing.assert_allclose(d2, [x[2], y[2], psi2], rtol=rtol, atol=1e-14)

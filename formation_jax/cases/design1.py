@@ -162,50 +162,55 @@ def build(sec: C.Section, text: str = "") -> Scenario:
 
 
 # ------------------------------------------------------------------ metrics
-def metrics(sc: Scenario, ds) -> dict:
-    """Documented scalar metrics (README, 'Output format')."""
+def guidance_metrics(sc: Scenario, ds) -> dict:
+    """Metrics of the group-agreement guidance layer, shared by Designs 1 and 2:
+    final/max |z|_inf and |q|_inf, |theta_dot - v_s| at the end, coordination and
+    path-convergence times, closest approach, final surge speeds, max sway."""
     from .. import metrics as M
 
     t = ds.time.values
     zinf = M.inf_norm(ds.z.values, (1, 2))
-    zpos = M.inf_norm(ds.z.values[:, :, :2], (1, 2))
     qinf = M.inf_norm(ds.q.values, 1)
     terr = np.abs(ds.theta_dot.values - ds.v_s.values)
     dmin, kmin, pair = M.min_distance(ds.eta.values)
-    w0, w1 = sc.options.get("window", [100.0, 300.0])
-    win = (t >= w0) & (t <= w1)
-    out = {
+    t_coord = M.settling_time(t, zinf, sc.options["coordination_threshold"])
+    return {
         "z_inf_final": float(zinf[-1]),
         "z_inf_max": float(zinf.max()),
-        "z_pos_inf_initial": float(zpos[0]),
         "q_inf_final": float(qinf[-1]),
         "q_inf_max": float(qinf.max()),
         "theta_rate_error_final": float(terr[-1]),
-        "coordination_time_s": M.settling_time(t, zinf, sc.options["coordination_threshold"]),
+        "coordination_time_s": t_coord,
         "path_convergence_time_s": M.settling_time(t, qinf, sc.options["path_threshold"]),
+        "q_inf_at_coordination": float(np.interp(t_coord, t, qinf)) if np.isfinite(t_coord) else float("nan"),
         "min_distance_m": dmin,
         "min_distance_time_s": float(t[kmin]),
         "min_distance_pair": list(pair),
         "surge_final": ds.nu.values[-1, :, 0].tolist(),
         "U_d_final": float(ds.U_d.values[-1]),
         "max_abs_sway": np.max(np.abs(ds.nu.values[:, :, 1]), axis=0).tolist(),
-        "path_speed_mean_window": float(np.mean(np.abs(ds.path_speed.values[win]))) if win.any() else float("nan"),
-        "window_s": [w0, w1],
-        "q_inf_at_coordination": float(np.interp(M.settling_time(t, zinf, sc.options["coordination_threshold"]), t, qinf))
-        if np.isfinite(M.settling_time(t, zinf, sc.options["coordination_threshold"]))
-        else float("nan"),
     }
+
+
+def metrics(sc: Scenario, ds) -> dict:
+    """Documented scalar metrics (README, 'Output format')."""
+    from .. import metrics as M
+
+    t = ds.time.values
+    w0, w1 = sc.options.get("window", [100.0, 300.0])
+    win = (t >= w0) & (t <= w1)
+    out = guidance_metrics(sc, ds)
+    out["z_pos_inf_initial"] = float(M.inf_norm(ds.z.values[:1, :, :2], (1, 2))[0])
+    out["path_speed_mean_window"] = float(np.mean(np.abs(ds.path_speed.values[win]))) if win.any() else float("nan")
+    out["window_s"] = [w0, w1]
     return out
 
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     """(case, quantity, thesis, measured, ok) rows for the reproduction table."""
-    rows = []
-    for key, (thesis, bound) in sc.thesis.items():
-        val = m[key]
-        ok = "" if bound is None else ("yes" if val <= bound else "NO")
-        crit = "" if bound is None else f" (<= {bound:g})"
-        rows.append((sc.case, key + crit, thesis, f"{val:.3g}", ok))
+    from ..summary import threshold_rows
+
+    rows = threshold_rows(sc, m)
     rows.append((sc.case, "coordination time |z|_inf < %g" % sc.options["coordination_threshold"], "", f"{m['coordination_time_s']:.0f} s", ""))
     rows.append((sc.case, "|q|_inf when coordinated", "q still large (sync before path)", f"{m['q_inf_at_coordination']:.3g}", ""))
     rows.append((sc.case, "surge speed of vessel 2 at end vs U_d", "follows U_d", f"{m['surge_final'][1]:.4f} vs {m['U_d_final']:.4f}", ""))
@@ -215,15 +220,6 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
 
 
 # ------------------------------------------------------------------ figures
-def path_points(path, theta):
-    import jax
-    import jax.numpy as jnp
-
-    th = np.asarray(theta)
-    span = np.linspace(th.min() - 200, th.max() + 200, 800)
-    return np.asarray(jax.vmap(path.position)(jnp.asarray(span)))
-
-
 def figures(sc: Scenario, ds, outdir) -> list[str]:
     import matplotlib.pyplot as plt
 
@@ -231,20 +227,11 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
 
     t = ds.time.values
     files = []
-    d = sc.design
-    sample = np.linspace(0, 2 * np.pi / abs(getattr(d.path, "k", 1 / 800)), 800) if hasattr(d.path, "k") else ds.theta.values
-    import jax
-
-    path_xy = np.asarray(jax.vmap(d.path.position)(np.asarray(sample)))
     fig, ax = plt.subplots(figsize=(8, 7))
-    P.north_east(ax, ds.eta.values, path_xy=path_xy, pd=ds.p_d.values, n_ships=9)
+    P.north_east(ax, ds.eta.values, path_xy=P.path_xy(sc.design.path, ds.theta.values), pd=ds.p_d.values, n_ships=9)
     ax.set_title(f"{sc.case}: north-east positions (Fig. 3.3)", fontsize=10)
     files.append(P.save(fig, outdir / "north_east.png"))
-
-    fig, ax = plt.subplots(figsize=(8, 4))
-    P.log_series(ax, t, {"|z|_inf": np.max(np.abs(ds.z.values), axis=(1, 2)), "|q|_inf": np.max(np.abs(ds.q.values), axis=1)},
-                 title=f"{sc.case}: synchronization and path errors (Fig. 3.7a)")
-    files.append(P.save(fig, outdir / "errors.png"))
+    files.append(P.sync_path_errors(ds, outdir / "errors.png", f"{sc.case}: synchronization and path errors (Figs. 3.7a, 3.9a)"))
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     axes[0].plot(t, ds.theta_dot.values - ds.v_s.values, lw=1.0)

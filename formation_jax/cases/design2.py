@@ -27,7 +27,7 @@ from ..designs.group_agreement import GroupAgreement
 from ..faults import NoFaults
 from ..vessel import stack
 from . import Scenario
-from .design1 import build_faults, build_formation, build_guidance_gains, build_speed, header, path_points  # noqa: F401
+from .design1 import build_faults, build_formation, build_guidance_gains, build_speed, guidance_metrics, header
 
 # What the thesis reports (Sec. 3.3.8, Figs. 3.14-3.17), and the acceptance used by the tests and the summary.
 THESIS = {
@@ -165,20 +165,12 @@ def metrics(sc: Scenario, ds) -> dict:
     from .. import metrics as M
 
     t = ds.time.values
-    zinf = M.inf_norm(ds.z.values, (1, 2))
-    qinf = M.inf_norm(ds.q.values, 1)
     s1 = M.inf_norm(ds.s1.values, 2)  # (T, r)
     bt = M.inf_norm(ds.b_tilde.values, 2)  # (T, r)
     b = np.asarray(sc.design.disturbance)
-    terr = np.abs(ds.theta_dot.values - ds.v_s.values)
-    dmin, kmin, pair = M.min_distance(ds.eta.values)
-    surge = ds.nu.values[-1, :, 0]
-    U = float(ds.U_d.values[-1])
-    out = {
-        "z_inf_final": float(zinf[-1]),
-        "z_inf_max": float(zinf.max()),
-        "q_inf_final": float(qinf[-1]),
-        "q_inf_max": float(qinf.max()),
+    out = guidance_metrics(sc, ds)
+    surge, U = out["surge_final"], out["U_d_final"]
+    out.update({
         "s1_inf_final": float(s1[-1].max()),
         "s1_inf_final_per_vessel": s1[-1].tolist(),
         "s1_inf_max_per_vessel": s1.max(axis=0).tolist(),
@@ -187,33 +179,21 @@ def metrics(sc: Scenario, ds) -> dict:
         "b_tilde_relative_final": float(bt[-1].max() / max(np.abs(b).max(), 1e-300)) if np.any(b) else float("nan"),
         "b_hat_final": ds.b_hat.values[-1].tolist(),
         "b_true": b.tolist(),
-        "theta_rate_error_final": float(terr[-1]),
-        "coordination_time_s": M.settling_time(t, zinf, sc.options["coordination_threshold"]),
-        "path_convergence_time_s": M.settling_time(t, qinf, sc.options["path_threshold"]),
         "tracking_time_s": M.settling_time(t, s1.max(axis=1), sc.options["tracking_threshold"]),
-        "min_distance_m": dmin,
-        "min_distance_time_s": float(t[kmin]),
-        "min_distance_pair": list(pair),
-        "surge_final": surge.tolist(),
-        "U_d_final": U,
         "surge2_error_final": float(abs(surge[min(1, len(surge) - 1)] - U)),
-        "max_abs_sway": np.max(np.abs(ds.nu.values[:, :, 1]), axis=0).tolist(),
         "max_abs_tau": np.max(np.abs(ds.tau.values), axis=(0, 1)).tolist(),
         "lyapunov_initial": float(ds.lyapunov.values[0]),
         "lyapunov_final": float(ds.lyapunov.values[-1]),
         "lyapunov_max_increase": float(np.max(np.diff(ds.lyapunov.values), initial=0.0)),
-    }
+    })
     return out
 
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     """(case, quantity, thesis, measured, ok) rows for the reproduction table."""
-    rows = []
-    for key, (thesis, bound) in sc.thesis.items():
-        val = m[key]
-        ok = "" if bound is None else ("yes" if val <= bound else "NO")
-        crit = "" if bound is None else f" (<= {bound:g})"
-        rows.append((sc.case, key + crit, thesis, f"{val:.3g}", ok))
+    from ..summary import threshold_rows
+
+    rows = threshold_rows(sc, m)
     rows.append((sc.case, "inf-norm of s_1i at end, per vessel", "~1e-7", ", ".join(f"{v:.2g}" for v in m["s1_inf_final_per_vessel"]), ""))
     rows.append((sc.case, "inf-norm of b_tilde_i at end, per vessel", "~1e-2", ", ".join(f"{v:.2g}" for v in m["b_tilde_inf_final_per_vessel"]), ""))
     rows.append((sc.case, "inf-norm of b_tilde relative to b, at end", "~1e-8", f"{m['b_tilde_relative_final']:.2g}", ""))
@@ -227,17 +207,13 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
 # ------------------------------------------------------------------ figures
 def figures(sc: Scenario, ds, outdir) -> list[str]:
     """Figs. 3.13-3.17: north-east plot, |z|/|q|, |s_1i| per vessel, |b_tilde_i| per vessel, surge and sway."""
-    import jax
     import matplotlib.pyplot as plt
 
     from .. import plotting as P
 
     t = ds.time.values
     files = []
-    d = sc.design
-    path = d.path
-    sample = np.linspace(0, 2 * np.pi / abs(path.k), 800) if hasattr(path, "k") else None
-    path_xy = np.asarray(jax.vmap(path.position)(np.asarray(sample))) if sample is not None else path_points(path, ds.theta.values)
+    path_xy = P.path_xy(sc.design.path, ds.theta.values)
 
     def virtual_tracks(ax, idx):
         eta_v = ds.eta_v.values
@@ -249,29 +225,13 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
     ax.set_title(f"{sc.case}: north-east positions, virtual vessels dotted (Fig. 3.13)", fontsize=10)
     files.append(P.save(fig, outdir / "north_east.png"))
 
-    fig, ax = plt.subplots(figsize=(8, 4))
-    P.log_series(
-        ax,
-        t,
-        {"|z|_inf": np.max(np.abs(ds.z.values), axis=(1, 2)), "|q|_inf": np.max(np.abs(ds.q.values), axis=1)},
-        title=f"{sc.case}: synchronization and path errors (Fig. 3.14)",
-    )
-    files.append(P.save(fig, outdir / "errors.png"))
-
+    files.append(P.sync_path_errors(ds, outdir / "errors.png", f"{sc.case}: synchronization and path errors (Fig. 3.14)"))
     for var, fname, label, fig_no in (
         ("s1", "tracking_errors.png", "|s_1i|_inf", "3.15"),
         ("b_tilde", "bias_errors.png", "|b_tilde_i|_inf", "3.16"),
     ):
-        vals = np.max(np.abs(ds[var].values), axis=2)
-        fig, axes = plt.subplots(vals.shape[1], 1, figsize=(8, 2.2 * vals.shape[1]), sharex=True, squeeze=False)
-        for i in range(vals.shape[1]):
-            ax = axes[i, 0]
-            ax.semilogy(t, np.maximum(vals[:, i], 1e-16), color=P.color(i), lw=1.0)
-            ax.set_ylabel(f"vessel {i + 1}", fontsize=8)
-            ax.grid(True, which="both", lw=0.3)
-        axes[0, 0].set_title(f"{sc.case}: {label} per vessel (Fig. {fig_no})", fontsize=10)
-        axes[-1, 0].set_xlabel("time [s]")
-        files.append(P.save(fig, outdir / fname))
+        title = f"{sc.case}: {label} per vessel (Fig. {fig_no})"
+        files.append(P.per_vessel_log(t, np.max(np.abs(ds[var].values), axis=2), title, outdir / fname))
 
     fig = P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: ")
     fig.axes[0].set_title(f"{sc.case}: surge and sway speeds (Fig. 3.17)", fontsize=10)
