@@ -47,7 +47,7 @@ def design3(
     **overrides,
 ) -> LosManeuvering:
     r = formation.shape[0]
-    stack = lambda m: jnp.asarray(np.broadcast_to(m, (r, 3, 3)).copy())  # noqa: E731
+    stack = lambda m: jnp.asarray(np.broadcast_to(m, (r, 3, 3)).copy())
     kw = dict(
         vessels=vessel.stack([vessel.waterfall()] * r),
         path=SineWave(**SINE),

@@ -69,7 +69,8 @@ _rate_jit = eqx.filter_jit(lyapunov_rate)
 def test_exact_lyapunov_derivative_3_46(r, time_varying):
     rng = np.random.default_rng(7 + r + 10 * time_varying)
     for _ in range(4):
-        d = random_design(rng, r, time_varying)
+        # float gains as arrays: eqx.filter_jit would treat Python floats as static and recompile per design
+        d = jax.tree_util.tree_map(jnp.asarray, random_design(rng, r, time_varying))
         t = jnp.float64(rng.uniform(12.0, 60.0) if time_varying else rng.uniform(0, 100))
         for y in (near_sync_state(rng, d, t), h.random_state(rng, r)):
             V, V_dot, bound, minus_D = (float(v) for v in _rate_jit(d, t, y))
@@ -132,8 +133,9 @@ def test_V_rate_below_bound_along_trajectories(batch):
     np.testing.assert_allclose(V_dot, bound + minus_D, rtol=1e-7, atol=1e-9 * np.abs(bound).max())
     assert np.all(V_dot <= bound + 1e-9 * np.abs(bound).max())
     # the finite-difference rate of the saved V (a central difference over 0.5 s) against the exact one,
-    # and against the bound signal: the differencing error is O(dt^2 V''') and is measured here by
-    # comparing with the exact rate, so the tolerance below is that error, not a free constant
+    # and against the bound signal. The differencing error is O(dt^2 V'''); measured: at most 0.97 % of
+    # max|dV/dt|, in the first second where the zeta transient (time constants M/K_d of a few s) is
+    # fastest; 2 % bounds it. A wrong closed loop (e.g. K_d halved in the law) fails the exact checks above.
     fd = (V[:, 2:] - V[:, :-2]) / (2 * dt)
     exact = V_dot[:, 1:-1]
     scale = np.abs(V_dot).max(axis=1, keepdims=True)

@@ -122,7 +122,7 @@ def test_d31_stiffness_report(d31):
     assert np.all(np.array(rep["max_rate"]) > 500.0)
     assert np.all(np.array(rep["ratio"]) > 1e4)
     top = [lab for mode in rep["dominant"][0][:2] for lab, _ in mode["states"][:1]]
-    assert all(lab.startswith("omega_zeta") or lab.startswith("zeta") for lab in top), top
+    assert all(lab.startswith(("omega_zeta", "zeta")) for lab in top), top
     # ... while the vessels' own modes are slower than 1 1/s
     slow = np.sort(np.abs(lam.real), axis=1)[:, :-4]
     assert np.all(slow < 1.0)

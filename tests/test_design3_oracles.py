@@ -363,7 +363,7 @@ def setup():
 
     @eqx.filter_jit
     def auto(d, zeta, eta, nu, theta):
-        a = lambda zz, ee, th, tt: d.alpha(zz, ee, th, tt, xi)  # noqa: E731
+        a = lambda zz, ee, th, tt: d.alpha(zz, ee, th, tt, xi)
         fr = d.frame_terms(zeta, eta, theta, t, xi)
         return {
             "alpha": a(zeta, eta, theta, t),
@@ -495,7 +495,7 @@ def test_delta_3162_from_the_blocks():
     tau, z1, z2, al = out["tau"], out["z1"], out["z2"], out["alpha"]
     md = []
     for i in range(3):
-        v = jax.tree_util.tree_map(lambda a: a[i], d.vessels)
+        v = jax.tree_util.tree_map(lambda a, i=i: a[i], d.vessels)
         rhs = tau[i] + rotation(eta[i, 2]).T @ d.P1[i] @ z1[i] + d.K_d[i] @ z2[i]
         rhs = rhs - (v.damping(nu[i]) + v.coriolis(nu[i])) @ al[i]
         md.append(jnp.linalg.solve(v.M, rhs))

@@ -3,6 +3,7 @@ reference-filter schedules l_i(t), U_d(t) (Assumptions 2, 3)."""
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -53,16 +54,24 @@ def user_derivs(th):
     return x, y
 
 
+@eqx.filter_jit
+def _path_values(path, th):
+    return path(th), path.d1(th), path.d2(th), path.speed_norm(th)
+
+
+def arrays(path):
+    """The path with its float parameters as arrays, so that one compiled _path_values serves all examples."""
+    return jax.tree_util.tree_map(jnp.asarray, path)
+
+
 def check_against(path, x, y, th, rtol=1e-11):
     psi, psi1, psi2 = heading_oracle(x[1], y[1], x[2], y[2], x[3], y[3])
-    p = np.asarray(path(jnp.float64(th)))
-    d1 = np.asarray(path.d1(jnp.float64(th)))
-    d2 = np.asarray(path.d2(jnp.float64(th)))
-    scale = lambda v: rtol * (1 + np.abs(v))
-    np.testing.assert_allclose(p, [x[0], y[0], psi], rtol=0, atol=scale(np.array([x[0], y[0], psi])).max())
+    p, d1, d2, n = (np.asarray(v) for v in _path_values(arrays(path), jnp.float64(th)))
+    scale = rtol * (1 + np.abs(np.array([x[0], y[0], psi]))).max()
+    np.testing.assert_allclose(p, [x[0], y[0], psi], rtol=0, atol=scale)
     np.testing.assert_allclose(d1, [x[1], y[1], psi1], rtol=rtol, atol=1e-14)
     np.testing.assert_allclose(d2, [x[2], y[2], psi2], rtol=rtol, atol=1e-14)
-    np.testing.assert_allclose(path.speed_norm(jnp.float64(th)), math.hypot(x[1], y[1]), rtol=1e-13)
+    np.testing.assert_allclose(n, math.hypot(x[1], y[1]), rtol=1e-13)
     return psi2
 
 
@@ -87,8 +96,9 @@ def test_ellipse_and_circle_derivatives(R1, R2, k, th):
     circ = Circle(R1, k)
     check_against(circ, x, y, th, rtol=1e-10)
     # a circle traversed at constant rate: psi_d^theta = -k (clockwise in the north-east plane), |p^theta| = R k
-    np.testing.assert_allclose(circ.d1(th)[2], -k, rtol=1e-12)
-    np.testing.assert_allclose(circ.speed_norm(th), R1 * k, rtol=1e-12)
+    _, d1, _, n = _path_values(arrays(circ), jnp.float64(th))
+    np.testing.assert_allclose(d1[2], -k, rtol=1e-12)
+    np.testing.assert_allclose(n, R1 * k, rtol=1e-12)
 
 
 def test_ellipse_center_offsets_position_only():

@@ -256,12 +256,9 @@ def _travel(t, speed, t_end):
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     """(case, quantity, thesis, measured, ok) rows for the reproduction table."""
-    rows = []
-    for key, (thesis, bound) in sc.thesis.items():
-        val = m[key]
-        ok = "" if bound is None else ("yes" if val <= bound else "NO")
-        crit = "" if bound is None else f" (<= {bound:g})"
-        rows.append((sc.case, key + crit, thesis, f"{val:.3g}", ok))
+    from ..summary import threshold_rows
+
+    rows = threshold_rows(sc, m)
     thr = sc.options["coordination_threshold"]
     rows.append((sc.case, f"coordination time |z1|_inf < {thr:g} m", "", f"{m['coordination_time_s']:.0f} s", ""))
     rows.append((sc.case, "F moves at U_d/2 (sigma_1 >= 0.5) from", "after coordination", f"{m['frame_start_time_s']:.0f} s", ""))

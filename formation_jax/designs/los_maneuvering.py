@@ -68,6 +68,7 @@ from ..kinematics import angle_error, rotation, rotation2
 from ..paths import Path
 from ..schedules import Schedule
 from ..vessel import Vessel
+from .common import Design
 
 S2D = jnp.array([[0.0, -1.0], [1.0, 0.0]])
 
@@ -104,7 +105,7 @@ class FrameTerms(eqx.Module):
     cross_track: jnp.ndarray  # e
 
 
-class LosManeuvering(eqx.Module):
+class LosManeuvering(Design):
     """Design 3 (Sec. 3.4, Table 3.3). Fields are gains and scenario data (pytree
     leaves) except the static flag `relative_heading` (algorithm (3.188) on/off)."""
 
@@ -335,9 +336,6 @@ class LosManeuvering(eqx.Module):
             out["psi_r"] = psi_r
             out["sigma3"] = self.sigma3(fr.z1_L)
         return out
-
-    def vector_field(self, t, y, args=None):
-        return self.evaluate(t, y)["derivative"]
 
     def lyapunov(self, t, y):
         """V_4 of (3.169) / Theorem 3."""

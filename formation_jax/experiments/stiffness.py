@@ -10,8 +10,8 @@ gives the eigenvalues, the stiffness ratio
 
 (eigenvalues with |Re lambda| below `floor` of the largest are the slow/neutral
 modes of the path variable and the frame position; they are counted apart as
-`n_neutral`), the step an explicit method could take at most (|h lambda_max| <=
-3.5 for Tsit5/Dopri5, 2.8 for RK4), and which state components dominate the
+`n_neutral`), the step an explicit method could take at most (roughly
+|h lambda| <= 3.5 for Tsit5, 2.8 for RK4, with the largest |lambda|), and which state components dominate the
 eigenvectors of the stiffest eigenvalues (share of |v_k|^2, states in their own
 units).
 """
@@ -47,7 +47,7 @@ def state_labels(y) -> list[str]:
 def _jacobians(design, ts, ys):
     def one(t, y):
         flat, unravel = ravel_pytree(y)
-        f = lambda x: ravel_pytree(design.vector_field(t, unravel(x), None))[0]  # noqa: E731
+        f = lambda x: ravel_pytree(design.vector_field(t, unravel(x), None))[0]
         return jax.jacfwd(f)(flat)
 
     return jax.vmap(one)(ts, ys)
@@ -98,7 +98,7 @@ def stiffness_report(
         ys = jax.tree_util.tree_map(lambda a: jnp.asarray(a, float)[None], traj_or_y0)
     J = np.asarray(_jacobians(design, ts, ys))
     labels = state_labels(y_example)
-    eigs, max_rate, min_rate, ratio, n_neutral, dominant = [], [], [], [], [], []
+    eigs, max_rate, min_rate, ratio, n_neutral, dominant, max_abs = [], [], [], [], [], [], []
     for Jk in J:
         if not np.all(np.isfinite(Jk)):
             raise FloatingPointError("the Jacobian of the vector field is not finite at a sampled state")
@@ -111,6 +111,7 @@ def stiffness_report(
         mx = float(rates[0])
         mn = float(rates[stable].min()) if stable.any() else float("nan")
         eigs.append(lam)
+        max_abs.append(float(np.abs(lam).max()))
         max_rate.append(mx)
         min_rate.append(mn)
         ratio.append(mx / mn if stable.any() else float("inf"))
@@ -132,7 +133,7 @@ def stiffness_report(
             )
             seen += 1
         dominant.append(doms)
-    worst = int(np.argmax(max_rate))
+    worst = int(np.argmax(max_abs))
     eigs = np.asarray(eigs)
     return {
         "times": np.asarray(ts).tolist(),
@@ -140,11 +141,13 @@ def stiffness_report(
         "eigenvalues_imag": eigs.imag.tolist(),
         "labels": labels,
         "max_rate": max_rate,
+        "max_modulus": max_abs,
         "min_rate": min_rate,
         "ratio": ratio,
         "n_neutral": n_neutral,
         "dominant": dominant,
-        "explicit_step_limit": {k: v / max_rate[worst] for k, v in EXPLICIT_STABILITY.items()},
+        # |h lambda| <= c along the (near-)imaginary direction of the oscillatory pair too
+        "explicit_step_limit": {k: v / max_abs[worst] for k, v in EXPLICIT_STABILITY.items()},
     }
 
 
@@ -163,7 +166,7 @@ def format_report(report: dict) -> str:
         modes = "; ".join(
             f"{m['eigenvalue'][0]:.3g}{m['eigenvalue'][1]:+.3g}j: "
             + ", ".join(f"{lab} {w:.0%}" for lab, w in m["states"][:2])
-            for m in report["dominant"][k][:2]
+            for m in report["dominant"][k][:3]
         )
         lines.append(
             f"{t:9.1f} {report['max_rate'][k]:11.4g} {report['min_rate'][k]:11.4g} {report['ratio'][k]:10.3g} "
