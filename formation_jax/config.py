@@ -393,7 +393,7 @@ def build_graph(sec: Section, r: int):
 
 def build_simulation(sec: Section, default_solver: str):
     """[simulation]: t_final, dt_save, solver, rtol, atol, max_steps, dt0, fixed_step, ..."""
-    from .simulate import SOLVERS, SolverSettings
+    from .simulate import ROOT_FINDERS, SOLVERS, SolverSettings
 
     t0 = sec.number("t_start", 0.0)
     t1 = sec.number("t_final", positive=True)
@@ -415,6 +415,10 @@ def build_simulation(sec: Section, default_solver: str):
     for key in ("newton_rtol", "newton_atol", "pcoeff", "icoeff", "dtmax"):
         if sec.has(key):
             kw[key] = sec.number(key, nonneg=True)
+    if sec.has("root_finder"):
+        kw["root_finder"] = sec.string("root_finder", choices=ROOT_FINDERS)
+    if sec.has("root_find_max_steps"):
+        kw["root_find_max_steps"] = sec.number("root_find_max_steps", integer=True, lo=1)
     sec.finish()
     ts = np.linspace(t0, t1, n)
     return ts, SolverSettings(**kw)

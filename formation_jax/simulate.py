@@ -22,6 +22,7 @@ import optimistix as optx
 EXPLICIT_SOLVERS = ("Tsit5", "Dopri5", "Dopri8", "Heun", "Bosh3")
 IMPLICIT_SOLVERS = ("Kvaerno3", "Kvaerno4", "Kvaerno5")
 SOLVERS = EXPLICIT_SOLVERS + IMPLICIT_SOLVERS
+ROOT_FINDERS = ("Chord", "VeryChord", "Newton")
 
 
 class SolverSettings(eqx.Module):

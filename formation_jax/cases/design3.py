@@ -15,12 +15,10 @@ import numpy as np
 
 from .. import config as C
 from ..designs.los_maneuvering import LosManeuvering
-from ..simulate import SolverSettings
 from ..vessel import stack
 from . import Scenario
 from .design1 import build_faults, header
 
-ROOT_FINDERS = ("Chord", "VeryChord", "Newton")
 
 # What the thesis reports, and the acceptance used by the tests and the summary.
 THESIS = {
@@ -39,28 +37,6 @@ THESIS = {
 
 
 # ------------------------------------------------------------------- build
-def build_simulation(sec: C.Section):
-    """[simulation] as C.build_simulation, plus the Kvaerno root finder knobs."""
-    rf = sec.data.pop("root_finder", None) if sec.has("root_finder") else None
-    rf_steps = sec.data.pop("root_find_max_steps", None) if sec.has("root_find_max_steps") else None
-    ts, settings = C.build_simulation(sec, LosManeuvering.default_solver)
-    if rf is None and rf_steps is None:
-        return ts, settings
-    kw = {f: getattr(settings, f) for f in SolverSettings.__dataclass_fields__}
-    if rf is not None:
-        if rf not in ROOT_FINDERS:
-            raise C.ConfigError(
-                f"{sec.field('root_finder')} = {rf!r} is not valid; expected one of {', '.join(map(repr, ROOT_FINDERS))}"
-            )
-        kw["root_finder"] = rf
-    if rf_steps is not None:
-        n = C.parse_number(rf_steps, sec.field("root_find_max_steps"))
-        if n != int(n) or n < 1:
-            raise C.ConfigError(f"{sec.field('root_find_max_steps')} = {rf_steps!r} must be a whole number >= 1")
-        kw["root_find_max_steps"] = int(n)
-    return ts, SolverSettings(**kw)
-
-
 def _decreasing_to_zero(act, field):
     """sigma_1 and sigma_3 must satisfy (3.148a)-(3.148b): sigma(0) = 1 and sigma -> 0."""
     if not hasattr(act, "floor") or float(act.floor) != 0.0:
@@ -161,7 +137,7 @@ def check_path_bounds(path, field):
 
 def build(sec: C.Section, text: str = "") -> Scenario:
     case, title = header(sec)
-    ts, settings = build_simulation(sec.section("simulation"))
+    ts, settings = C.build_simulation(sec.section("simulation"), LosManeuvering.default_solver)
     vessels = C.build_vessels(sec.section("vessels"))
     r = len(vessels)
     formation, fextra = build_formation(sec.section("formation"), r)
