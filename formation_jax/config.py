@@ -469,3 +469,48 @@ def check_lyapunov_pair(A, P, fieldP):
         raise ConfigError(
             f"{fieldP}: Q = -(P A + A^T P) has eigenvalue {ev.min():.3g}; expected P with P A + A^T P negative definite"
         )
+
+
+def block_diagonal_gain(sec: Section, key: str, n_blocks: int, what: str):
+    """A PSD weight over n_blocks 3-vectors: the 3x3 block L0 (3 numbers or 3x3),
+    repeated as diag(L0, ..., L0), or the full (3n)x(3n) matrix (or its diagonal)."""
+    f = sec.field(key)
+    a = _array(sec.raw(key), f)
+    n = 3 * n_blocks
+    if a.shape in ((3,), (3, 3)):
+        L0 = np.diag(a) if a.ndim == 1 else a
+        check_psd(L0, f)
+        return np.kron(np.eye(n_blocks), L0)
+    if a.shape in ((n,), (n, n)):
+        L = np.diag(a) if a.ndim == 1 else a
+        check_psd(L, f)
+        return L
+    raise ConfigError(
+        f"{f} has shape {_shape_str(a.shape)}; expected the 3x3 block L0 (3 numbers or 3x3) "
+        f"repeated for each of the {n_blocks} {what}, or the full {n}x{n} matrix"
+    )
+
+
+def report_options(sec: Section | None, defaults: dict) -> dict:
+    """[report]: edge options of the metrics (thresholds, windows), each optional."""
+    out = dict(defaults)
+    if sec is None:
+        return out
+    for key, value in defaults.items():
+        if isinstance(value, (list, tuple)):
+            out[key] = sec.array(key, (len(value),), list(value)).tolist()
+        elif key.endswith("threshold"):
+            out[key] = sec.number(key, value, positive=True)
+        else:
+            out[key] = sec.number(key, value, nonneg=True)
+    sec.finish()
+    return out
+
+
+def build_disturbance(sec: Section | None) -> np.ndarray:
+    """[disturbance]: b = (b_N, b_E, b_psi), the constant Earth-frame disturbance of (2.9); default 0."""
+    if sec is None:
+        return np.zeros(3)
+    b = sec.array("b", (3,))
+    sec.finish()
+    return b

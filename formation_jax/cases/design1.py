@@ -60,20 +60,7 @@ def build_guidance_gains(g: C.Section, r: int, p: int, K_d_key: str = "K_d"):
         P = C.gain_matrix(g, "P", 3, None)
         C.check_lyapunov_pair(A, P, g.field("P"))
     out["A"], out["P"] = A, P
-    L1 = g.raw("L1")
-    a = C._array(L1, g.field("L1"))
-    if a.shape in ((3,), (3, 3)):
-        L0 = np.diag(a) if a.ndim == 1 else a
-        C.check_psd(L0, g.field("L1"))
-        out["L1"] = np.kron(np.eye(p), L0)
-    elif a.shape in ((3 * p,), (3 * p, 3 * p)):
-        out["L1"] = np.diag(a) if a.ndim == 1 else a
-        C.check_psd(out["L1"], g.field("L1"))
-    else:
-        raise C.ConfigError(
-            f"{g.field('L1')} has shape {C._shape_str(a.shape)}; expected the 3x3 block L0 (3 numbers or 3x3) "
-            f"repeated for each of the {p} links, or the full {3 * p}x{3 * p} matrix"
-        )
+    out["L1"] = C.block_diagonal_gain(g, "L1", p, "links")
     out["L2"] = C.gain_matrix(g, "L2", 3, "psd", np.zeros((3, 3)))
     out["potential"] = C.build_potential(g.raw("potential"), g.field("potential"))
     out["sigma1"] = C.build_activation(g.raw("sigma1"), g.field("sigma1"))
@@ -129,22 +116,14 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     g.finish()
     if mu_extra is not None:
         raise C.ConfigError(f"{g.field('mu_gain')} belongs in [speed], not [gains]")
-    dsec = sec.section("disturbance", None)
-    b = np.zeros(3)
-    if dsec is not None:
-        b = dsec.array("b", (3,))
-        dsec.finish()
+    b = C.build_disturbance(sec.section("disturbance", None))
     faults = build_faults(sec.section("faults", None), r)
     isec = sec.section("initial")
     eta0, nu0, theta0 = build_initial(isec, r)
     isec.finish()
-    report = sec.section("report", None)
-    options = {"coordination_threshold": 0.1, "path_threshold": 1.0, "window": [100.0, 300.0]}
-    if report is not None:
-        options["coordination_threshold"] = report.number("coordination_threshold", 0.1, positive=True)
-        options["path_threshold"] = report.number("path_threshold", 1.0, positive=True)
-        options["window"] = report.array("window", (2,), [100.0, 300.0]).tolist()
-        report.finish()
+    options = C.report_options(
+        sec.section("report", None), {"coordination_threshold": 0.1, "path_threshold": 1.0, "window": [100.0, 300.0]}
+    )
     sec.finish()
     design = GroupAgreement(
         vessels=stack(vessels),

@@ -114,11 +114,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     gains = build_guidance_gains(g, r, B.shape[1], K_d_key="K_dv")
     track = tracking_gains(g, r)
     g.finish()
-    dsec = sec.section("disturbance", None)
-    b = np.zeros(3)
-    if dsec is not None:
-        b = dsec.array("b", (3,))
-        dsec.finish()
+    b = C.build_disturbance(sec.section("disturbance", None))
     freeze = build_freeze(sec.section("estimator", None), r)
     faults = build_faults(sec.section("faults", None), r)
     isec = sec.section("initial")
@@ -129,12 +125,9 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     nu_v0 = isec.array("nu_v", (r, 3), nu0)
     b_hat0 = isec.array("b_hat", (r, 3), np.zeros((r, 3)))
     isec.finish()
-    report = sec.section("report", None)
-    options = {"coordination_threshold": 0.1, "path_threshold": 1.0, "tracking_threshold": 0.1}
-    if report is not None:
-        for key in options:
-            options[key] = report.number(key, options[key], positive=True)
-        report.finish()
+    options = C.report_options(
+        sec.section("report", None), {"coordination_threshold": 0.1, "path_threshold": 1.0, "tracking_threshold": 0.1}
+    )
     sec.finish()
     guidance = GroupAgreement(
         vessels=stack(virtual),

@@ -64,19 +64,7 @@ def build_gains(g: C.Section, r: int):
     out["A1"], out["P1"] = A1, P1
     out["K_d"] = C.per_vessel_matrix(g, "K_d", r, kind="spd")
     out["A_zeta"] = C.gain_matrix(g, "A_zeta", 3, "spd")
-    a = C._array(g.raw("L"), g.field("L"))
-    if a.shape in ((3,), (3, 3)):
-        L0 = np.diag(a) if a.ndim == 1 else a
-        C.check_psd(L0, g.field("L"))
-        out["L"] = np.kron(np.eye(r), L0)
-    elif a.shape in ((3 * r,), (3 * r, 3 * r)):
-        out["L"] = np.diag(a) if a.ndim == 1 else a
-        C.check_psd(out["L"], g.field("L"))
-    else:
-        raise C.ConfigError(
-            f"{g.field('L')} has shape {C._shape_str(a.shape)}; expected the 3x3 block L0 (3 numbers or 3x3) "
-            f"repeated for each of the {r} vessels, or the full {3 * r}x{3 * r} matrix"
-        )
+    out["L"] = C.block_diagonal_gain(g, "L", r, "vessels")
     for key in ("mu_theta", "mu_zeta", "rho", "k_zeta3", "Delta"):
         out[key] = g.number(key, positive=True)
     out["sigma1"] = _decreasing_to_zero(C.build_activation(g.raw("sigma1"), g.field("sigma1")), g.field("sigma1"))
@@ -146,11 +134,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     check_path_bounds(path, psec.where)
     U_d = build_speed(sec.section("speed"))
     gains = build_gains(sec.section("gains"), r)
-    dsec = sec.section("disturbance", None)
-    b = np.zeros(3)
-    if dsec is not None:
-        b = dsec.array("b", (3,))
-        dsec.finish()
+    b = C.build_disturbance(sec.section("disturbance", None))
     faults = build_faults(sec.section("faults", None), r)
     isec = sec.section("initial")
     eta0 = isec.array("eta", (r, 3))
@@ -159,12 +143,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     zeta0 = isec.array("zeta", (3,))
     om0 = isec.array("omega_zeta", (3,), np.zeros(3))
     isec.finish()
-    options = {"coordination_threshold": 1.0, "settle_margin": 100.0}
-    report = sec.section("report", None)
-    if report is not None:
-        options["coordination_threshold"] = report.number("coordination_threshold", 1.0, positive=True)
-        options["settle_margin"] = report.number("settle_margin", 100.0, nonneg=True)
-        report.finish()
+    options = C.report_options(sec.section("report", None), {"coordination_threshold": 1.0, "settle_margin": 100.0})
     sec.finish()
     design = LosManeuvering(
         vessels=stack(vessels),
