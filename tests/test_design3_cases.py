@@ -32,10 +32,11 @@ def test_d31_final_errors(d31):
     m = res.metrics
     assert m["solver"]["success"]
     # thesis (Figs. 3.20, 3.21): ~1e-4, ~1e-5, ~1e-3, ~1e-2 at the end
-    assert m["z1_inf_final"] <= 1e-3
-    assert m["zeta3_tilde_final"] <= 1e-4
-    assert m["cross_track_final"] <= 1e-2
-    assert m["along_track_final"] <= 1e-1
+    # over the last 100 s (the floor oscillates with the path), and at the final time
+    assert m["z1_inf_end_max"] <= 1e-3 and m["z1_inf_final"] <= 1e-3
+    assert m["zeta3_tilde_end_max"] <= 1e-4 and m["zeta3_tilde_final"] <= 1e-4
+    assert m["cross_track_end_max"] <= 1e-2 and m["cross_track_final"] <= 1e-2
+    assert m["along_track_end_max"] <= 1e-1 and m["along_track_final"] <= 1e-1
     # and F moves at U_d along its x-axis
     assert abs(m["frame_surge_final"] - 3.0) < 1e-2
 
@@ -158,5 +159,5 @@ def test_summary_rows_cover_design3(d31):
     sc, res = d31
     rows = case3.summary_rows(sc, res.metrics)
     keys = [r[1] for r in rows]
-    assert any(k.startswith("z1_inf_final") for k in keys)
+    assert any(k.startswith("z1_inf_end_max") for k in keys)
     assert all(r[4] in ("", "yes") for r in rows), rows

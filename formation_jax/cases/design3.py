@@ -23,15 +23,15 @@ from .design1 import build_faults, header
 # What the thesis reports, and the acceptance used by the tests and the summary.
 THESIS = {
     "D3-1": {
-        "z1_inf_final": ("~1e-4 (Fig. 3.20a)", 1e-3),
-        "zeta3_tilde_final": ("~1e-5 (Fig. 3.20b)", 1e-4),
-        "cross_track_final": ("~1e-3 (Fig. 3.21)", 1e-2),
-        "along_track_final": ("~1e-2 (Fig. 3.21)", 1e-1),
+        "z1_inf_end_max": ("~1e-4 at the end (Fig. 3.20a)", 1e-3),
+        "zeta3_tilde_end_max": ("~1e-5 at the end (Fig. 3.20b)", 1e-4),
+        "cross_track_end_max": ("~1e-3 at the end (Fig. 3.21)", 1e-2),
+        "along_track_end_max": ("~1e-2 at the end (Fig. 3.21)", 1e-1),
         "frame_travel_before_coordination_m": ("F moves only after |z1|_inf converged (Figs. 3.20, 3.23)", 10.0),
     },
     "D3-2": {
         "max_abs_sway_after_coordination": ("no sway shortly after coordination (Fig. 3.25b)", 0.05),
-        "z1_inf_final": ("|z1|_inf converges (Fig. 3.26a)", 1e-2),
+        "z1_inf_end_max": ("|z1|_inf converges (Fig. 3.26a)", 1e-2),
     },
 }
 
@@ -143,7 +143,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     zeta0 = isec.array("zeta", (3,))
     om0 = isec.array("omega_zeta", (3,), np.zeros(3))
     isec.finish()
-    options = C.report_options(sec.section("report", None), {"coordination_threshold": 1.0, "settle_margin": 100.0})
+    options = C.report_options(sec.section("report", None), {"coordination_threshold": 1.0, "settle_margin": 100.0, "end_window": 100.0})
     sec.finish()
     design = LosManeuvering(
         vessels=stack(vessels),
@@ -176,7 +176,15 @@ def metrics(sc: Scenario, ds) -> dict:
     after = t >= (t_coord + sc.options["settle_margin"]) if np.isfinite(t_coord) else np.zeros_like(t, bool)
     dmin, kmin, pair = M.min_distance(ds.eta.values)
     fv = ds.frame_velocity.values
+    # the errors settle to a floor that oscillates with the path (set by the integration
+    # tolerance, docs/design3_stiffness.md): report the max over the last end_window s too
+    end = t >= t[-1] - sc.options["end_window"]
     return {
+        "z1_inf_end_max": float(z1inf[end].max()),
+        "zeta3_tilde_end_max": float(zt[end].max()),
+        "cross_track_end_max": float(e[end].max()),
+        "along_track_end_max": float(s[end].max()),
+        "end_window_s": float(sc.options["end_window"]),
         "z1_inf_final": float(z1inf[-1]),
         "zeta3_tilde_final": float(zt[-1]),
         "cross_track_final": float(e[-1]),
