@@ -115,3 +115,16 @@ def test_failed_solve_reports_and_writes_nothing(tmp_path, capsys):
     assert main(["run", str(cfg), "--out", str(out), "--quiet"]) == 1
     assert "max_steps" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_stiffness_command(tmp_path, capsys):
+    """`formation-jax stiffness`: Design 1 is not stiff (all |Re lambda| < 2 1/s)."""
+    cfg = write(tmp_path, _short(BASE))
+    js = tmp_path / "stiff.json"
+    assert main(["stiffness", str(cfg), "--samples", "2", "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    assert "Closed-loop Jacobian eigenvalues" in out
+    rep = json.loads(js.read_text())
+    assert len(rep["times"]) == 2
+    assert len(rep["eigenvalues_real"][0]) == 3 * 3 * 2 + 1  # eta, nu of 3 vessels and theta
+    assert max(rep["max_rate"]) < 2.0

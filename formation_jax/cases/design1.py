@@ -99,17 +99,23 @@ def header(sec: C.Section):
     return case, title
 
 
-def build(sec: C.Section, text: str = "") -> Scenario:
-    case, title = header(sec)
-    ts, settings = C.build_simulation(sec.section("simulation"), GroupAgreement.default_solver)
-    vessels = C.build_vessels(sec.section("vessels"))
-    r = len(vessels)
+def build_mission(sec: C.Section, r: int):
+    """[graph], [path], [formation], [speed] of the group-agreement designs (1 and 2)."""
     B, leader = C.build_graph(sec.section("graph"), r)
     path = C.build_path(sec.section("path"))
     fsec = sec.section("formation")
     formation = build_formation(fsec, r)
     fsec.finish()
     speed = build_speed(sec.section("speed"), path)
+    return B, leader, path, formation, speed
+
+
+def build(sec: C.Section, text: str = "") -> Scenario:
+    case, title = header(sec)
+    ts, settings = C.build_simulation(sec.section("simulation"), GroupAgreement.default_solver)
+    vessels = C.build_vessels(sec.section("vessels"))
+    r = len(vessels)
+    B, leader, path, formation, speed = build_mission(sec, r)
     g = sec.section("gains")
     gains = build_guidance_gains(g, r, B.shape[1])
     mu_extra = g.number("mu_gain", None) if g.has("mu_gain") else None

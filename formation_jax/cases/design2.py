@@ -27,7 +27,7 @@ from ..designs.group_agreement import GroupAgreement
 from ..faults import NoFaults
 from ..vessel import stack
 from . import Scenario
-from .design1 import build_faults, build_formation, build_guidance_gains, build_speed, guidance_metrics, header
+from .design1 import build_faults, build_guidance_gains, build_mission, guidance_metrics, header
 
 # What the thesis reports (Sec. 3.3.8, Figs. 3.14-3.17), and the acceptance used by the tests and the summary.
 THESIS = {
@@ -104,12 +104,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     r = len(vessels)
     vsec = sec.section("virtual_vessels", None)
     virtual = vessels if vsec is None else C.build_vessels(vsec, r_default=r)
-    B, leader = C.build_graph(sec.section("graph"), r)
-    path = C.build_path(sec.section("path"))
-    fsec = sec.section("formation")
-    formation = build_formation(fsec, r)
-    fsec.finish()
-    speed = build_speed(sec.section("speed"), path)
+    B, leader, path, formation, speed = build_mission(sec, r)
     g = sec.section("gains")
     gains = build_guidance_gains(g, r, B.shape[1], K_d_key="K_dv")
     track = tracking_gains(g, r)

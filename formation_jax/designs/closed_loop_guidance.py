@@ -88,6 +88,7 @@ class ClosedLoopGuidance(Design):
     name: ClassVar[str] = "design2"
     # Sec. 3.3.8 measured (benchmarks/RESULTS.md): Tsit5 is cheaper than Kvaerno5 at rtol = atol = 1e-8.
     default_solver: ClassVar[str] = "Tsit5"
+    error_signals: ClassVar[tuple] = ("z", "q", "s1", "b_tilde")  # summarized by Monte Carlo runs
 
     # ---------------------------------------------------------------- helpers
     @property

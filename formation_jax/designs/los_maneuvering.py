@@ -133,6 +133,7 @@ class LosManeuvering(Design):
 
     name: ClassVar[str] = "design3"
     default_solver: ClassVar[str] = "Kvaerno5"
+    error_signals: ClassVar[tuple] = ("z1", "zeta3_tilde", "cross_track", "along_track")  # Monte Carlo summaries
 
     @property
     def r(self):

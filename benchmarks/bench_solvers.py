@@ -1,13 +1,18 @@
-"""Benchmark: which solver for Design 2 (Sec. 3.3.8, configs/design2_case1.toml)?
+"""Benchmark: which solver for a case? (Designs 1 and 2; Design 3 has its own
+study in bench_design3_solvers.py with root finders and controllers.)
 
-Solves the case with each solver at the given tolerances; reports steps,
+Solves the config with each solver at the given tolerances; reports steps,
 rejected steps, compile + first-run time, the wall time of a second
-(compiled) run, and the final errors (|z|, |q|, |s_1|, |b_tilde|) so that the
+(compiled) run, and the final inf-norms of the design's error signals
+(`error_signals`: Design 1 z, q; Design 2 z, q, s1, b_tilde) so that the
 accuracy of each choice is visible beside its cost. Also prints the largest
 eigenvalue magnitudes of the closed-loop Jacobian along the trajectory (a
 stiffness indicator).
 
-    taskset -c 1 python benchmarks/bench_design2_solvers.py --solvers Tsit5 Dopri5 Dopri8 Kvaerno5 --tols 1e-6 1e-8 1e-10
+    taskset -c 1 python benchmarks/bench_solvers.py --config configs/design2_case1.toml \
+        --solvers Tsit5 Dopri5 Dopri8 Kvaerno5 --tols 1e-6 1e-8 1e-10 --json benchmarks/results_design2_solvers.json
+    taskset -c 1 python benchmarks/bench_solvers.py --config configs/design1_case1.toml \
+        --solvers Tsit5 Dopri5 Dopri8 Kvaerno5 --tols 1e-8 --json benchmarks/results_design1_solvers.json
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ def main():
     ap.add_argument("--solvers", nargs="+", default=["Tsit5", "Dopri5", "Dopri8", "Kvaerno5"])
     ap.add_argument("--tols", type=float, nargs="+", default=[1e-8])
     ap.add_argument("--config", default=str(HERE.parent / "configs" / "design2_case1.toml"))
-    ap.add_argument("--json", default=str(HERE / "results_design2_solvers.json"))
+    ap.add_argument("--json", required=True, help="where to write the results")
     args = ap.parse_args()
     sc = load_scenario(args.config)
     d = sc.design
@@ -57,11 +62,9 @@ def main():
                 "compile_plus_run_s": first,
                 "wall_s": float(tr.wall_time),
                 "success": bool(tr.success),
-                "z_final": float(np.abs(np.asarray(sig["z"][-1])).max()),
-                "q_final": float(np.abs(np.asarray(sig["q"][-1])).max()),
-                "s1_final": float(np.abs(np.asarray(sig["s1"][-1])).max()),
-                "b_tilde_final": float(np.abs(np.asarray(sig["b_tilde"][-1])).max()),
             }
+            for name in d.error_signals:
+                row[f"{name}_final"] = float(np.abs(np.asarray(sig[name][-1])).max())
             rows.append(row)
             print(json.dumps(row), flush=True)
     # stiffness indicator: eigenvalues of the closed-loop Jacobian at a few saved times
