@@ -66,6 +66,11 @@ class Schedule(eqx.Module):
     def jump_times(self):
         return self.times
 
+    @property
+    def levels(self):
+        """The values the signal settles to: initial, then after each step (K+1, *S)."""
+        return jnp.concatenate([self.initial[None], self.initial[None] + jnp.cumsum(self.deltas, axis=0)])
+
 
 def _time_derivative(f):
     def df(t):

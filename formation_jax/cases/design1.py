@@ -39,7 +39,7 @@ def build_formation(sec, r):
 
 def build_speed(sec, path):
     U_d = C.build_schedule(sec, "U_d", None, "steps", default_order=2, default_bandwidth=0.05)
-    if float(np.min(np.concatenate([[U_d.initial], np.cumsum(np.asarray(U_d.deltas)) + U_d.initial]))) < 0:
+    if float(np.min(np.asarray(U_d.levels))) < 0:
         raise C.ConfigError(f"{sec.field('U_d')}: the desired speed must stay >= 0")
     mu = sec.number("mu_gain", 1.0, positive=True)
     sec.finish()

@@ -99,8 +99,7 @@ def build_formation(fsec: C.Section, r: int):
 
 def build_speed(sec: C.Section):
     U_d = C.build_schedule(sec, "U_d", None, "steps", default_order=2, default_bandwidth=0.05)
-    levels = np.concatenate([[float(U_d.initial)], float(U_d.initial) + np.cumsum(np.asarray(U_d.deltas))])
-    if np.any(levels <= 0):
+    if np.any(np.asarray(U_d.levels) <= 0):
         raise C.ConfigError(f"{sec.field('U_d')}: the desired speed of F must stay > 0 (Assumption 6)")
     sec.finish()
     return U_d
@@ -233,15 +232,6 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
 
 
 # ------------------------------------------------------------------ figures
-def _path_xy(path, theta):
-    import jax
-    import jax.numpy as jnp
-
-    th = np.asarray(theta)
-    span = np.linspace(th.min() - 300, th.max() + 300, 1200)
-    return np.asarray(jax.vmap(path.position)(jnp.asarray(span)))
-
-
 def figures(sc: Scenario, ds, outdir) -> list[str]:
     import matplotlib.pyplot as plt
 
@@ -261,7 +251,7 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
         ax.plot(ds.zeta.values[:, 1], ds.zeta.values[:, 0], ":", color="k", lw=0.8, label="zeta (FRP of F)")
 
     fig, ax = plt.subplots(figsize=(8, 8))
-    P.north_east(ax, ds.eta.values, path_xy=_path_xy(d.path, ds.theta.values), pd=ds.path_point.values,
+    P.north_east(ax, ds.eta.values, path_xy=P.path_xy(d.path, ds.theta.values), pd=ds.path_point.values,
                  n_ships=n_ships, extra=formation_bar)
     ax.set_title(f"{sc.case}: north-east positions and the formation bar (Figs. 3.19, 3.24)", fontsize=10)
     files.append(P.save(fig, outdir / "north_east.png"))

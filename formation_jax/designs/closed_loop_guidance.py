@@ -58,12 +58,8 @@ import jax.numpy as jnp
 from ..faults import NoFaults
 from ..kinematics import angle_error, rotation
 from ..vessel import Vessel
-from .common import Design, quadratic_sum
+from .common import Design, plant_acceleration, quadratic_sum, unit_rate
 from .group_agreement import GroupAgreement
-
-
-def _one(t):
-    return jnp.ones_like(t)
 
 
 class ClosedLoopGuidance(Design):
@@ -144,7 +140,7 @@ class ClosedLoopGuidance(Design):
         Rv = rotation(eta_vi[2])
         nu_r_fn = lambda e, ev, nv, vd, tt: self.reference_velocity(Lam, e, ev, nv, vd, tt, i)  # noqa: E731
         nu_r, nu_r_dot = jax.jvp(
-            nu_r_fn, (eta_i, eta_vi, nu_vi, v_d, t), (R @ nu_i, Rv @ nu_vi, nu_vi_dot, v_d_dot, _one(t))
+            nu_r_fn, (eta_i, eta_vi, nu_vi, v_d, t), (R @ nu_i, Rv @ nu_vi, nu_vi_dot, v_d_dot, unit_rate(t))
         )
         s1 = self.tracking_error(eta_i, eta_vi)
         s2 = nu_i - nu_r
@@ -183,9 +179,7 @@ class ClosedLoopGuidance(Design):
 
         # plant (3.66) with the unknown disturbance b
         tau = self.faults.apply(t, tau_cmd, eta, nu)
-        nu_dot = jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, self.disturbance))(
-            self.vessels, eta[:, 2], nu, tau
-        )
+        nu_dot = plant_acceleration(self.vessels, eta, nu, tau, self.disturbance)
 
         b_tilde = b_hat - self.disturbance[None, :]
         # V of (3.93), with b_tilde from the true b (a diagnostic only)

@@ -25,6 +25,16 @@ class Design(eqx.Module):
         return self.evaluate(t, y)["lyapunov"]
 
 
+def unit_rate(t):
+    """dt/dt = 1: the time tangent of a jvp along a trajectory."""
+    return jnp.ones_like(t)
+
+
+def plant_acceleration(vessels, eta, nu, tau, b):
+    """nu_dot of every vessel from (2.9b) with the applied tau and the Earth-frame disturbance b."""
+    return jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, b))(vessels, eta[:, 2], nu, tau)
+
+
 def quadratic_sum(x, W):
     """sum_i x_i^T W_i x_i for x (r, n) and W (r, n, n)."""
     return jnp.sum(jnp.einsum("ri,rij,rj->r", x, W, x))

@@ -37,11 +37,7 @@ from ..paths import Path
 from ..schedules import Schedule
 from ..speed import SpeedAssignment
 from ..vessel import Vessel
-from .common import Design, quadratic_sum, resolve_acceleration
-
-
-def _one(t):
-    return jnp.ones_like(t)
+from .common import Design, plant_acceleration, quadratic_sum, resolve_acceleration, unit_rate
 
 
 class GroupAgreement(Design):
@@ -119,7 +115,7 @@ class GroupAgreement(Design):
         """(v_d, v_d_dot, theta_dot): v_d_dot by a jvp along (eta_dot, theta_dot, 1)."""
         _, theta_dot = self.guidance(eta, theta, t)
         v_d, v_d_dot = jax.jvp(
-            lambda e, th, tt: self.guidance(e, th, tt)[0], (eta, theta, t), (eta_dot, theta_dot, _one(t))
+            lambda e, th, tt: self.guidance(e, th, tt)[0], (eta, theta, t), (eta_dot, theta_dot, unit_rate(t))
         )
         return v_d, v_d_dot, theta_dot
 
@@ -132,7 +128,7 @@ class GroupAgreement(Design):
     def f2(self, eta_i, nu_i, v_d, t, i):
         """f_2i = R(psi_i)^T (f_1i_dot + v_d) (Sec. 3.2.3.1); f_1i_dot by jvp."""
         R = rotation(eta_i[2])
-        _, f1_dot = jax.jvp(lambda e, tt: self.f1(e, tt, i), (eta_i, t), (R @ nu_i, _one(t)))
+        _, f1_dot = jax.jvp(lambda e, tt: self.f1(e, tt, i), (eta_i, t), (R @ nu_i, unit_rate(t)))
         return R.T @ (f1_dot + v_d)
 
     def vessel_law(self, vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, t, i):
@@ -146,7 +142,7 @@ class GroupAgreement(Design):
         zeta = nu_i - f2
 
         def tau_fn(nu_dot):
-            _, f2_dot = jax.jvp(f2_fn, (eta_i, nu_i, v_d, t), (R @ nu_i, nu_dot, v_d_dot, _one(t)))
+            _, f2_dot = jax.jvp(f2_fn, (eta_i, nu_i, v_d, t), (R @ nu_i, nu_dot, v_d_dot, unit_rate(t)))
             return (vessel.damping(nu_i) + vessel.coriolis(nu_i)) @ f2 + vessel.M @ f2_dot - K_d @ zeta + alpha_i
 
         J = vessel.M @ jax.jacfwd(f2_fn, argnums=1)(eta_i, nu_i, v_d, t)
@@ -201,9 +197,7 @@ class GroupAgreement(Design):
         eta, nu, theta = y["eta"], y["nu"], y["theta"]
         c = self.coordination(t, eta, nu, theta)
         tau = self.faults.apply(t, c["tau_command"], eta, nu)
-        nu_dot = jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, self.disturbance))(
-            self.vessels, eta[:, 2], nu, tau
-        )
+        nu_dot = plant_acceleration(self.vessels, eta, nu, tau, self.disturbance)
         return {
             "derivative": {"eta": c["eta_dot"], "nu": nu_dot, "theta": c["theta_dot"]},
             "tau": tau,

@@ -68,7 +68,7 @@ from ..kinematics import angle_error, rotation, rotation2
 from ..paths import Path
 from ..schedules import Schedule
 from ..vessel import Vessel
-from .common import Design
+from .common import Design, plant_acceleration, quadratic_sum
 
 S2D = jnp.array([[0.0, -1.0], [1.0, 0.0]])
 
@@ -220,11 +220,11 @@ class LosManeuvering(Design):
         """V_3 = sum z_1i^T P_1i z_1i + z_2i^T M_i z_2i + rho/2 zeta3_tilde^2 (3.166)."""
         xi = self._xi(xi)
         alpha, fr = self.virtual_control(zeta, eta, theta, t, xi)
-        z2 = nu - alpha
+        return self._V3(fr, nu - alpha)
+
+    def _V3(self, fr, z2):
         return (
-            jnp.sum(jnp.einsum("ri,rij,rj->r", fr.z1, self.P1, fr.z1))
-            + jnp.sum(jnp.einsum("ri,rij,rj->r", z2, self.vessels.M, z2))
-            + 0.5 * self.rho * fr.zeta3_tilde**2
+            quadratic_sum(fr.z1, self.P1) + quadratic_sum(z2, self.vessels.M) + 0.5 * self.rho * fr.zeta3_tilde**2
         )
 
     def V3_gradient(self, zeta, eta, nu, theta, t, xi=None):
@@ -270,7 +270,7 @@ class LosManeuvering(Design):
             (fr.f_zeta, eta_dot, fr.f_theta, jnp.ones_like(t), xi_dot),
         )
         z2 = nu - alpha
-        V3_zeta = jax.jacfwd(self.V3)(zeta, eta, nu, theta, t, xi)  # (3.167)
+        V3_zeta = self.V3_gradient(zeta, eta, nu, theta, t, xi)  # (3.167)
 
         def law(vessel, P1, K_d, R, z1_i, z2_i, nu_i, alpha_i, delta_i):
             return (
@@ -282,9 +282,7 @@ class LosManeuvering(Design):
 
         tau_cmd = jax.vmap(law)(self.vessels, self.P1, self.K_d, Rs, fr.z1, z2, nu, alpha, delta)
         tau = self.faults.apply(t, tau_cmd, eta, nu)
-        nu_dot = jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, self.disturbance))(
-            self.vessels, eta[:, 2], nu, tau
-        )
+        nu_dot = plant_acceleration(self.vessels, eta, nu, tau, self.disturbance)
         zeta_dot = fr.f_zeta - om  # (3.149)
         om_dot = self.A_zeta @ (-om + self.mu_zeta * V3_zeta)  # (3.168)
 
@@ -293,16 +291,11 @@ class LosManeuvering(Design):
             derivative["psi_c"] = xi_dot
 
         # Lyapunov function V_4 (3.169) and its rate bound (proof of Theorem 3)
-        V3 = (
-            jnp.sum(jnp.einsum("ri,rij,rj->r", fr.z1, self.P1, fr.z1))
-            + jnp.sum(jnp.einsum("ri,rij,rj->r", z2, self.vessels.M, z2))
-            + 0.5 * self.rho * fr.zeta3_tilde**2
-        )
-        V4 = V3 + 0.5 / self.mu_zeta * om @ jnp.linalg.solve(self.A_zeta, om)
+        V4 = self._V3(fr, z2) + 0.5 / self.mu_zeta * om @ jnp.linalg.solve(self.A_zeta, om)
         Q1 = -(self.P1 @ self.A1 + jnp.swapaxes(self.A1, 1, 2) @ self.P1)
         V4_bound = (
-            -jnp.sum(jnp.einsum("ri,rij,rj->r", fr.z1, Q1, fr.z1))
-            - 2.0 * jnp.sum(jnp.einsum("ri,rij,rj->r", z2, self.K_d, z2))
+            -quadratic_sum(fr.z1, Q1)
+            - 2.0 * quadratic_sum(z2, self.K_d)
             - self.rho * self.k_zeta3 * fr.sigma2 * fr.zeta3_tilde**2
             - om @ om / self.mu_zeta
         )
@@ -337,10 +330,6 @@ class LosManeuvering(Design):
             out["psi_r"] = psi_r
             out["sigma3"] = self.sigma3(fr.z1_L)
         return out
-
-    def lyapunov(self, t, y):
-        """V_4 of (3.169) / Theorem 3."""
-        return self.evaluate(t, y)["lyapunov"]
 
     @property
     def jump_times(self):
