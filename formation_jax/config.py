@@ -492,7 +492,10 @@ def block_diagonal_gain(sec: Section, key: str, n_blocks: int, what: str):
 
 
 def report_options(sec: Section | None, defaults: dict) -> dict:
-    """[report]: edge options of the metrics (thresholds, windows), each optional."""
+    """[report]: edge options of the metrics (thresholds, windows), each optional.
+    Every design has `safety_distance` (m, default 10): the collision flag of the
+    safety metrics (metrics.summarize)."""
+    defaults = {"safety_distance": 10.0, **defaults}
     out = dict(defaults)
     if sec is None:
         return out

@@ -1,37 +1,328 @@
-"""Faults acting on the commanded generalized forces before they reach the plant.
+"""Faults: composable, batchable alterations of the closed loop (thesis Ch. 4).
 
-The controllers compute tau from the state; a fault model maps that commanded
-tau to the applied one. Fault times are jump times for the step-size
-controller. All are pure JAX and batchable (the fault parameters are leaves).
+A fault acts in a time window [start, end) on the vessels (or links) of its
+`mask`. It may alter what reaches the plant (`actuate`: commanded tau ->
+applied tau) or what the controller receives (`links`, `estimator`). Faults
+wrap the closed loop the way diffrax's `ClipStepSizeController` wraps another
+step-size controller: the design never knows which faults exist.
+
+Every fault has a fixed pytree structure whatever is active: "no fault" is a
+fault with an empty mask or an empty window (start = +inf). Every parameter
+(mask, start, end, severity, sharpness) is a leaf, so one compiled solve
+serves a batch that mixes failing and healthy scenarios, and `grad` passes
+through the smooth variants.
+
+Kinds (README, "Fault models"):
+
+    Effectiveness   tau_ij <- (1 - w_i(t) (1 - delta_j)) tau_ij, delta in [0, 1]^3;
+                    `blackout` is delta = 0: tau_i = 0 (Sec. 4.2.2.2)
+    SurgeLimit      the vessel cannot exceed u_max in surge (Sec. 4.2.2.1): when the
+                    commanded surge thrust would accelerate the vessel, its
+                    accelerating part is scaled by g(u) = clip((u_max - u)/band, 0, 1),
+                    so u_dot = g(u) u_dot_cmd: at u = u_max no thrust beyond what
+                    holds the speed is delivered, and u never exceeds u_max
+    ForceLimit      |tau_ij| <= tau_max_j (thruster saturation)
+    EstimatorFreeze the bias estimator's update law is switched off (Design 2, Sec. 4.2.2.1)
+    LinkLoss        communication channels are down: for Designs 1 and 2 the links of
+                    the graph (both ends lose the link's synchronization terms), for
+                    Design 3 the vessel-to-frame links (the frame update loses the
+                    vessel's state)
+
+Smooth variants (`smooth=True`, for gradients) replace each hard switch by a
+C-infinity one with sharpness k: the window by logistic functions of
+k (t - start) and k (end - t) [k in 1/s], clip/relu by softplus(k x)/k of the
+normalized quantity. The hard variant is the default.
 """
 
 from __future__ import annotations
 
+import abc
+from typing import ClassVar
+
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .kinematics import rotation
+
+NEVER = jnp.inf
 
 
-class NoFaults(eqx.Module):
-    """The applied tau equals the commanded tau."""
+def _scalar(x):
+    return jnp.asarray(x, dtype=float)
 
-    def apply(self, t, tau, eta, nu):
+
+def _vector(x):
+    return jnp.asarray(x, dtype=float)
+
+
+def _softplus(x, k):
+    """softplus(k x) / k: a smooth relu of sharpness k."""
+    return jax.nn.softplus(k * x) / k
+
+
+def _jump(t):
+    """A fault time as a jump time for the step-size controller; +-inf (never) maps to
+    -1e30, before any solve, where it clips nothing."""
+    return jnp.where(jnp.isfinite(t), t, -1e30)
+
+
+class AbstractFault(eqx.Module):
+    """One fault: a mask over vessels (or links), a window [start, end), a variant.
+
+    Subclasses override what they alter: `actuate` (commanded -> applied tau),
+    `links` (channel availability seen by the controller) or `estimator`
+    (estimator update on/off). The defaults pass everything through unchanged.
+    """
+
+    mask: eqx.AbstractVar[Float[Array, " n"]]
+    start: eqx.AbstractVar[Float[Array, ""]]
+    end: eqx.AbstractVar[Float[Array, ""]]
+    smooth: eqx.AbstractVar[bool]
+    sharpness: eqx.AbstractVar[Float[Array, ""]]
+
+    # Whether an active fault of this kind counts as "at a limit" (time-at-limit metric).
+    is_limit: ClassVar[bool] = False
+
+    def __check_init__(self):
+        if jnp.ndim(self.mask) != 1:
+            raise ValueError(f"{type(self).__name__}.mask must be a vector (one entry per vessel or link), got shape {jnp.shape(self.mask)}")
+        if jnp.ndim(self.start) != 0 or jnp.ndim(self.end) != 0:
+            raise ValueError(f"{type(self).__name__}.start and .end must be scalars")
+
+    def window(self, t):
+        """1 inside [start, end), 0 outside (logistic edges for the smooth variant)."""
+        if self.smooth:
+            k = self.sharpness
+            return jax.nn.sigmoid(k * (t - self.start)) * jax.nn.sigmoid(k * (self.end - t))
+        return ((t >= self.start) & (t < self.end)).astype(float)
+
+    def weight(self, t):
+        """w_i(t) = mask_i * window(t), shape of the mask."""
+        return self.mask * self.window(t)
+
+    def actuate(self, t, tau, eta, nu, plant):
+        """Applied tau (r, 3) from the tau that reaches this fault."""
         return tau
 
-    @property
-    def jump_times(self):
-        return jnp.zeros((0,))
+    def links(self, t, available):
+        """Channel availability in [0, 1] after this fault."""
+        return available
 
-
-class Blackout(eqx.Module):
-    """Vessels with `mask` True lose propulsion (tau = 0) from time `start` (Sec. 4.2.2)."""
-
-    mask: jnp.ndarray  # (r,) bool/float
-    start: float
-
-    def apply(self, t, tau, eta, nu):
-        off = (t >= self.start) & (jnp.asarray(self.mask) > 0)
-        return jnp.where(off[:, None], 0.0, tau)
+    def estimator(self, t, on):
+        """Estimator update weights in [0, 1] per vessel after this fault."""
+        return on
 
     @property
     def jump_times(self):
-        return jnp.atleast_1d(jnp.asarray(self.start, dtype=float))
+        return jnp.stack([_jump(self.start), _jump(self.end)])
+
+
+class Effectiveness(AbstractFault):
+    """Loss of actuator effectiveness: tau_ij <- (1 - w_i (1 - delta_j)) tau_ij."""
+
+    mask: Float[Array, " r"] = eqx.field(converter=_vector)
+    delta: Float[Array, " 3"] = eqx.field(converter=_vector)
+    start: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.0)
+    end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
+    smooth: bool = eqx.field(static=True, kw_only=True, default=False)
+    sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=10.0)
+
+    def __check_init__(self):
+        if jnp.shape(self.delta) != (3,):
+            raise ValueError(f"Effectiveness.delta must have shape (3,), got {jnp.shape(self.delta)}")
+
+    def actuate(self, t, tau, eta, nu, plant):
+        w = self.weight(t)[:, None]
+        return (1.0 - w * (1.0 - self.delta)[None, :]) * tau
+
+
+def blackout(mask, start=0.0, end=NEVER, smooth=False, sharpness=10.0) -> Effectiveness:
+    """Loss of propulsion: tau_i = 0 (Sec. 4.2.2.2), effectiveness 0 in all three DOFs."""
+    return Effectiveness(mask=mask, delta=jnp.zeros(3), start=start, end=end, smooth=smooth, sharpness=sharpness)
+
+
+class SurgeLimit(AbstractFault):
+    """Physical surge-speed limit u <= u_max (Sec. 4.2.2.1, "saturation").
+
+    With u_dot_cmd the surge acceleration the commanded tau would give (the plant
+    (2.9b) with the vessel's own model), the applied surge thrust is
+
+        tau_u <- tau_u - w (1 - g(u)) relu(u_dot_cmd) / (M^-1)_11,
+        g(u) = clip((u_max - u) / band, 0, 1),
+
+    so the accelerating part of the thrust fades out over the last `band` m/s
+    below u_max and u_dot = g(u) u_dot_cmd there: the vector field stays
+    Lipschitz (no sliding mode at u_max for the step-size controller) and
+    u = u_max is never crossed from below. Decelerating thrust is never cut.
+    Sway and yaw are untouched (the surge row of M is decoupled in Appendix B;
+    for a coupled M the surge acceleration is still the one limited).
+    """
+
+    mask: Float[Array, " r"] = eqx.field(converter=_vector)
+    u_max: Float[Array, ""] = eqx.field(converter=_scalar)
+    start: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.0)
+    end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
+    band: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.02)
+    smooth: bool = eqx.field(static=True, kw_only=True, default=False)
+    sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=50.0)
+
+    is_limit: ClassVar[bool] = True
+
+    def actuate(self, t, tau, eta, nu, plant):
+        u = nu[:, 0]
+        nu_dot_cmd = plant.acceleration(eta, nu, tau)
+        a = nu_dot_cmd[:, 0]
+        Minv11 = jnp.linalg.inv(plant.vessels.M)[:, 0, 0]
+        if self.smooth:
+            k = self.sharpness
+            fade = jax.nn.sigmoid(k * (u - self.u_max + 0.5 * self.band))  # 1 - g(u)
+            excess = _softplus(a, k)
+        else:
+            fade = 1.0 - jnp.clip((self.u_max - u) / self.band, 0.0, 1.0)
+            excess = jnp.maximum(a, 0.0)
+        cut = self.weight(t) * fade * excess / Minv11
+        return tau.at[:, 0].add(-cut)
+
+
+class ForceLimit(AbstractFault):
+    """Thruster saturation |tau_ij| <= tau_max_j (smooth: a softplus clip of tau/tau_max)."""
+
+    mask: Float[Array, " r"] = eqx.field(converter=_vector)
+    tau_max: Float[Array, " 3"] = eqx.field(converter=_vector)
+    start: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.0)
+    end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
+    smooth: bool = eqx.field(static=True, kw_only=True, default=False)
+    sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=20.0)
+
+    is_limit: ClassVar[bool] = True
+
+    def __check_init__(self):
+        if jnp.shape(self.tau_max) != (3,):
+            raise ValueError(f"ForceLimit.tau_max must have shape (3,), got {jnp.shape(self.tau_max)}")
+
+    def actuate(self, t, tau, eta, nu, plant):
+        m = self.tau_max[None, :]
+        if self.smooth:
+            y = tau / m
+            k = self.sharpness
+            limited = m * (y - _softplus(y - 1.0, k) + _softplus(-y - 1.0, k))
+        else:
+            limited = jnp.clip(tau, -m, m)
+        w = self.weight(t)[:, None]
+        return tau + w * (limited - tau)
+
+
+class EstimatorFreeze(AbstractFault):
+    """The bias estimator's update law of the masked vessels is off (Design 2, (3.81))."""
+
+    mask: Float[Array, " r"] = eqx.field(converter=_vector)
+    start: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.0)
+    end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
+    smooth: bool = eqx.field(static=True, kw_only=True, default=False)
+    sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=10.0)
+
+    def estimator(self, t, on):
+        return on * (1.0 - self.weight(t))
+
+
+class LinkLoss(AbstractFault):
+    """Communication channels down: `mask` over the graph's links (Designs 1, 2)
+    or over the vessels' links to the frame (Design 3)."""
+
+    mask: Float[Array, " p"] = eqx.field(converter=_vector)
+    start: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.0)
+    end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
+    smooth: bool = eqx.field(static=True, kw_only=True, default=False)
+    sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=10.0)
+
+    def links(self, t, available):
+        return available * (1.0 - self.weight(t))
+
+
+class Sensed(eqx.Module):
+    """What the faults let the controller receive at time t.
+
+    links: (n_links,) availability of each communication channel in [0, 1]
+    estimator: (r,) 1 where the estimator update law runs, 0 where frozen
+    """
+
+    links: Float[Array, " n_links"]
+    estimator: Float[Array, " r"]
+
+
+class Faults(eqx.Module):
+    """An ordered chain of faults. `actuate` applies them in order (an
+    effectiveness loss before a force limit means the limit acts on the reduced
+    thrust). Empty chain = a healthy closed loop."""
+
+    items: tuple[AbstractFault, ...] = ()
+
+    def __check_init__(self):
+        for f in self.items:
+            if not isinstance(f, AbstractFault):
+                raise TypeError(f"Faults.items must be faults, got {type(f).__name__}")
+
+    def actuate(self, t, tau, eta, nu, plant):
+        """Applied tau (r, 3) from the commanded tau."""
+        return self.actuate_and_limits(t, tau, eta, nu, plant)[0]
+
+    def actuate_and_limits(self, t, tau, eta, nu, plant):
+        """(applied tau, at_limit (r,)): at_limit_i = 1 where a surge or force limit
+        changed vessel i's thrust by more than 1e-6 relative (the limit binds)."""
+        at_limit = jnp.zeros(tau.shape[:1])
+        for f in self.items:  # a fixed, short chain unrolled at trace time (not a loop over time or vessels)
+            new = f.actuate(t, tau, eta, nu, plant)
+            if f.is_limit:
+                change = jnp.max(jnp.abs(new - tau) / (1.0 + jnp.abs(tau)), axis=1)
+                at_limit = jnp.maximum(at_limit, (change > 1e-6).astype(float))
+            tau = new
+        return tau, at_limit
+
+    def sensed(self, t, n_links: int, r: int) -> Sensed:
+        links = jnp.ones((n_links,))
+        on = jnp.ones((r,))
+        for f in self.items:
+            links = f.links(t, links)
+            on = f.estimator(t, on)
+        return Sensed(links=links, estimator=on)
+
+    def first_start(self):
+        """Earliest start of a fault that touches anything (inf if none)."""
+        starts = [jnp.where(jnp.any(f.mask > 0), f.start, jnp.inf) for f in self.items]
+        return jnp.min(jnp.stack(starts)) if starts else jnp.asarray(jnp.inf)
+
+    def last_end(self):
+        """Latest end of a fault that touches anything (-inf if none; inf if one never ends)."""
+        ends = [jnp.where(jnp.any(f.mask > 0) & jnp.isfinite(f.start), f.end, -jnp.inf) for f in self.items]
+        return jnp.max(jnp.stack(ends)) if ends else jnp.asarray(-jnp.inf)
+
+    @property
+    def jump_times(self):
+        if not self.items:
+            return jnp.zeros((0,))
+        return jnp.concatenate([f.jump_times for f in self.items])
+
+
+def NoFaults() -> Faults:  # noqa: N802 - kept as the name of "a healthy loop"
+    """An empty fault chain."""
+    return Faults(())
+
+
+class Plant(eqx.Module):
+    """The vessels' dynamics (2.9b) with the Earth-frame disturbance b: what the
+    applied tau drives. Faults that model physics (the surge limit) ask it for the
+    acceleration a tau would give."""
+
+    vessels: object  # Vessel with leading axis r
+    disturbance: Float[Array, " 3"]
+
+    def acceleration(self, eta, nu, tau):
+        return jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, self.disturbance))(
+            self.vessels, eta[:, 2], nu, tau
+        )
+
+    def kinematics(self, eta, nu):
+        """eta_dot = R(psi) nu (2.9a) for every vessel."""
+        return jnp.einsum("rij,rj->ri", jax.vmap(rotation)(eta[:, 2]), nu)

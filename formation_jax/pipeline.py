@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .metrics import solver_stats
+from .metrics import solver_stats, summarize
 from .results import to_dataset, write_netcdf
-from .simulate import failure_reason, signals, simulate
+from .simulate import failure_reason, observations, signals, simulate
 
 
 class SolveFailed(RuntimeError):
@@ -39,9 +39,18 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
     sig = signals(scenario.design, traj)
     ds = to_dataset(scenario, traj, sig)
     m = scenario.module.metrics(scenario, ds)
+    m.update(safety_metrics(scenario, traj))
     m["solver"] = solver_stats(traj, scenario.settings)
     ds.attrs["metrics"] = json.dumps(m)
     return RunResult(ds, m, traj)
+
+
+def safety_metrics(scenario, traj) -> dict:
+    """metrics.SafetySummary of a single run, by the same code a batch runs inside its solve."""
+    obs = observations(scenario.design, traj)
+    opts = scenario.options
+    s = summarize(traj.ts, obs, scenario.design.faults, opts.get("safety_distance", 10.0), opts["coordination_threshold"])
+    return s.as_dict()
 
 
 def write_outputs(scenario, result: RunResult, outdir, plots: bool = True) -> list[str]:

@@ -74,7 +74,10 @@ class SolverSettings(eqx.Module):
 
 
 class Trajectory(eqx.Module):
-    """Saved states at `ts` (pytree with leading time axis) and solver statistics."""
+    """Saved states at `ts` (pytree with leading time axis) and solver statistics.
+
+    `result` is diffrax's RESULTS of the solve (`result_code` its integer value);
+    `success` is result == successful and every saved state finite."""
 
     ts: jnp.ndarray
     ys: Any
@@ -83,7 +86,45 @@ class Trajectory(eqx.Module):
     num_rejected_steps: jnp.ndarray
     result_code: jnp.ndarray
     success: jnp.ndarray
+    result: Any = None
     wall_time: Any = float("nan")
+
+
+class RunSummary(eqx.Module):
+    """What a batch keeps of one scenario: solver status, final state, safety metrics."""
+
+    success: jnp.ndarray
+    result: Any  # diffrax RESULTS
+    result_code: jnp.ndarray
+    num_steps: jnp.ndarray
+    num_rejected_steps: jnp.ndarray
+    final_state: Any
+    summary: Any  # metrics.SafetySummary
+
+
+def _diffeqsolve(design, y0, ts, settings, t0, saveat, progress=False, adjoint=None):
+    ts = jnp.asarray(ts, dtype=float)
+    t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
+    dt0 = settings.fixed_step if settings.fixed_step is not None else settings.dt0
+    meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(design.vector_field),
+        settings.make_solver(),
+        t0,
+        ts[-1],
+        dt0,
+        y0,
+        saveat=saveat,
+        stepsize_controller=settings.make_controller(design.jump_times),
+        max_steps=settings.max_steps,
+        throw=False,
+        progress_meter=meter,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+    )
+
+
+def _all_finite(tree):
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(tree)]))
 
 
 def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, progress: bool = False,
@@ -93,27 +134,8 @@ def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, 
     `adjoint`: diffrax adjoint for differentiation (default RecursiveCheckpointAdjoint,
     reverse mode; pass diffrax.ForwardMode() for jax.jacfwd / jvp)."""
     ts = jnp.asarray(ts, dtype=float)
-    t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
-    t1 = ts[-1]
-    jump_ts = design.jump_times
-    dt0 = settings.fixed_step if settings.fixed_step is not None else settings.dt0
-    meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(design.vector_field),
-        settings.make_solver(),
-        t0,
-        t1,
-        dt0,
-        y0,
-        saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=settings.make_controller(jump_ts),
-        max_steps=settings.max_steps,
-        throw=False,
-        progress_meter=meter,
-        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
-    )
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(sol.ys)]))
-    ok = (sol.result == diffrax.RESULTS.successful) & finite
+    sol = _diffeqsolve(design, y0, ts, settings, t0, diffrax.SaveAt(ts=ts), progress, adjoint)
+    ok = (sol.result == diffrax.RESULTS.successful) & _all_finite(sol.ys)
     return Trajectory(
         ts=ts,
         ys=sol.ys,
@@ -122,7 +144,44 @@ def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, 
         num_rejected_steps=sol.stats["num_rejected_steps"],
         result_code=jnp.asarray(sol.result._value),
         success=ok,
+        result=sol.result,
     )
+
+
+def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), safety_distance=10.0,
+                  coordination_threshold=0.1, after=None, t0=None) -> RunSummary:
+    """Integrate and keep only the safety summary (metrics.summarize) and the final state.
+
+    The closed loop's Observation is saved at `ts` through SaveAt(fn=...), so memory per
+    scenario is a few scalars per output time; nothing else of the trajectory is kept.
+    Pure: vmap it over scenarios (experiments.montecarlo)."""
+    from .metrics import summarize
+
+    ts = jnp.asarray(ts, dtype=float)
+    saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=design.observe), diffrax.SubSaveAt(t1=True)])
+    sol = _diffeqsolve(design, y0, ts, settings, t0, saveat)
+    obs, final = sol.ys
+    final = jax.tree_util.tree_map(lambda x: x[-1], final)
+    ok = (sol.result == diffrax.RESULTS.successful) & _all_finite(final) & _all_finite(obs.min_distance)
+    return RunSummary(
+        success=ok,
+        result=sol.result,
+        result_code=jnp.asarray(sol.result._value),
+        num_steps=sol.stats["num_steps"],
+        num_rejected_steps=sol.stats["num_rejected_steps"],
+        final_state=final,
+        summary=summarize(ts, obs, design.faults, safety_distance, coordination_threshold, after),
+    )
+
+
+def observations(design, traj: Trajectory):
+    """closed_loop.Observation at the saved times of a trajectory (vmapped over time)."""
+    return _observations_jit(design, traj.ts, traj.ys)
+
+
+@eqx.filter_jit
+def _observations_jit(design, ts, ys):
+    return jax.vmap(design.observe)(ts, ys)
 
 
 _solve_jit = eqx.filter_jit(solve)
@@ -149,10 +208,15 @@ def _signals_jit(design, ts, ys):
     return jax.vmap(design.evaluate)(ts, ys)
 
 
-def failure_reason(traj: Trajectory) -> str:
-    """A human-readable sentence for a failed solve."""
-    code = int(np.asarray(traj.result_code))
-    if bool(np.asarray(traj.success)):
+def failure_reason(traj) -> str:
+    """A human-readable sentence for a failed solve (a Trajectory or a RunSummary)."""
+    return reason_for(traj.success, traj.result_code)
+
+
+def reason_for(success, result_code) -> str:
+    """The sentence for one scenario's (success, diffrax result code); "" when it succeeded."""
+    code = int(np.asarray(result_code))
+    if bool(np.asarray(success)):
         return ""
     if code == int(diffrax.RESULTS.max_steps_reached._value):
         return "the solver reached max_steps before the end time; raise simulation.max_steps or loosen the tolerances"

@@ -9,6 +9,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from formation_jax.faults import EstimatorFreeze, Faults
+
 from formation_jax import vessel
 from formation_jax.designs.closed_loop_guidance import ClosedLoopGuidance
 from formation_jax.paths import Circle
@@ -69,6 +71,10 @@ def design2(
     def per_vessel(M):
         return jnp.asarray(np.broadcast_to(np.asarray(M, float), (r, 3, 3)))
 
+    if freeze_times is not None:  # estimator freeze per vessel (inf = never), as EstimatorFreeze faults
+        ft = np.asarray(freeze_times, float)
+        items = tuple(EstimatorFreeze(mask=np.eye(r)[i], start=ft[i]) for i in range(r) if np.isfinite(ft[i]))
+        faults = Faults(items + (() if faults is None else tuple(faults.items)))
     kw = {} if faults is None else {"faults": faults}
     return ClosedLoopGuidance(
         guidance=g,
@@ -78,7 +84,6 @@ def design2(
         Lambda=per_vessel(Lambda),
         Gamma=per_vessel(Gamma),
         disturbance=jnp.asarray(disturbance, float),
-        freeze_times=None if freeze_times is None else jnp.asarray(freeze_times, float),
         **kw,
     )
 

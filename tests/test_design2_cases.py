@@ -148,11 +148,12 @@ def test_agrees_with_design1_when_b_is_zero():
 
 # ------------------------------------------------------------ estimator freeze
 def test_estimator_freeze_from_config(case_run):
-    """[[estimator.freeze]] switches vessel 3's update law off from t = 100 s: b_hat_3 stays constant
+    """An estimator_freeze fault switches vessel 3's update law off from t = 100 s: b_hat_3 stays constant
     (not yet at b), so vessel 3 keeps a tracking error while the others converge."""
-    text = BASE.replace("t_final = 1000.0", "t_final = 400.0") + "\n[estimator]\n[[estimator.freeze]]\nvessel = 3\ntime = 100.0\n"
+    text = BASE.replace("t_final = 1000.0", "t_final = 400.0") + '\n[[faults]]\nkind = "estimator_freeze"\nvessels = [3]\nstart = 100.0\n'
     sc = scenario_from_text(text)
-    assert np.asarray(sc.design.freeze_times).tolist() == [np.inf, np.inf, 100.0]
+    (f,) = sc.design.faults.items
+    assert np.asarray(f.mask).tolist() == [0.0, 0.0, 1.0] and float(f.start) == 100.0 and float(f.end) == np.inf
     assert 100.0 in np.asarray(sc.design.jump_times)
     res = run(sc)
     ds = res.dataset
@@ -185,8 +186,8 @@ BAD = [
     ("K_d of Design 1 misplaced", ("K_dv = [5e4, 5e4, 1e7]", ""), "gains.K_dv is missing"),
     ("b wrong shape", ("b = [-1e5, 1e5, 1e6]", "b = [-1e5, 1e5]"), "disturbance.b has shape (2); expected shape (3)"),
     ("eta_v wrong shape", ("theta = 3300.0", "theta = 3300.0\neta_v = [[0, 0, 0]]"), "initial.eta_v has shape (1, 3); expected shape (3, 3)"),
-    ("freeze vessel", ("theta = 3300.0", "theta = 3300.0\n[estimator]\n[[estimator.freeze]]\nvessel = 4\ntime = 1.0"), "estimator.freeze[0].vessel = 4 is not a vessel; expected a number from 1 to 3"),
-    ("freeze time", ("theta = 3300.0", "theta = 3300.0\n[estimator]\n[[estimator.freeze]]\nvessel = 1\ntime = -1.0"), "estimator.freeze[0].time = -1.0 must be non-negative"),
+    ("freeze vessel", ("theta = 3300.0", 'theta = 3300.0\n[[faults]]\nkind = "estimator_freeze"\nvessels = [4]\nstart = 1.0'), "faults[0].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
+    ("freeze time", ("theta = 3300.0", 'theta = 3300.0\n[[faults]]\nkind = "estimator_freeze"\nvessels = [1]\nstart = -1.0'), "faults[0].start = -1.0 must be a time >= 0 s (or inf for never)"),
     ("unknown gain", ("Lambda = [0.1, 0.1, 0.1]", "Lambda = [0.1, 0.1, 0.1]\nLamda = 1"), "gains.Lamda is not a known key"),
 ]
 

@@ -12,10 +12,10 @@ import numpy as np
 
 from .. import config as C
 from ..designs.group_agreement import GroupAgreement
-from ..faults import Blackout, NoFaults
 from ..speed import SpeedAssignment
 from ..vessel import stack
 from . import Scenario
+from .fault_config import build_faults
 
 # What the thesis reports, and the acceptance used by the tests and the summary.
 THESIS = {
@@ -69,23 +69,6 @@ def build_guidance_gains(g: C.Section, r: int, p: int, K_d_key: str = "K_d"):
     return out
 
 
-def build_faults(sec, r):
-    if sec is None:
-        return NoFaults()
-    bo = sec.section("blackout", None)
-    sec.finish()
-    if bo is None:
-        return NoFaults()
-    vs = bo.raw("vessels")
-    if not isinstance(vs, list) or not all(isinstance(v, int) and 1 <= v <= r for v in vs):
-        raise C.ConfigError(f"{bo.field('vessels')} = {vs!r} must list vessel numbers from 1 to {r}")
-    start = bo.number("start", nonneg=True)
-    bo.finish()
-    mask = np.zeros(r)
-    mask[[v - 1 for v in vs]] = 1.0
-    return Blackout(mask=mask, start=start)
-
-
 def build_initial(sec, r, theta_required=True):
     eta = sec.array("eta", (r, 3))
     nu = sec.array("nu", (r, 3), np.zeros((r, 3)))
@@ -123,7 +106,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     if mu_extra is not None:
         raise C.ConfigError(f"{g.field('mu_gain')} belongs in [speed], not [gains]")
     b = C.build_disturbance(sec.section("disturbance", None))
-    faults = build_faults(sec.section("faults", None), r)
+    faults = build_faults(sec, r, "design1", np.asarray(B))
     isec = sec.section("initial")
     eta0, nu0, theta0 = build_initial(isec, r)
     isec.finish()
@@ -157,7 +140,6 @@ def guidance_metrics(sc: Scenario, ds) -> dict:
     zinf = M.inf_norm(ds.z.values, (1, 2))
     qinf = M.inf_norm(ds.q.values, 1)
     terr = np.abs(ds.theta_dot.values - ds.v_s.values)
-    dmin, kmin, pair = M.min_distance(ds.eta.values)
     t_coord = M.settling_time(t, zinf, sc.options["coordination_threshold"])
     return {
         "z_inf_final": float(zinf[-1]),
@@ -168,9 +150,6 @@ def guidance_metrics(sc: Scenario, ds) -> dict:
         "coordination_time_s": t_coord,
         "path_convergence_time_s": M.settling_time(t, qinf, sc.options["path_threshold"]),
         "q_inf_at_coordination": float(np.interp(t_coord, t, qinf)) if np.isfinite(t_coord) else float("nan"),
-        "min_distance_m": dmin,
-        "min_distance_time_s": float(t[kmin]),
-        "min_distance_pair": list(pair),
         "surge_final": ds.nu.values[-1, :, 0].tolist(),
         "U_d_final": float(ds.U_d.values[-1]),
         "max_abs_sway": np.max(np.abs(ds.nu.values[:, :, 1]), axis=0).tolist(),
@@ -200,7 +179,7 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     rows.append((sc.case, "|q|_inf when coordinated", "q still large (sync before path)", f"{m['q_inf_at_coordination']:.3g}", ""))
     rows.append((sc.case, "surge speed of vessel 2 at end vs U_d", "follows U_d", f"{m['surge_final'][1]:.4f} vs {m['U_d_final']:.4f}", ""))
     rows.append((sc.case, "max |sway| per vessel", "", ", ".join(f"{v:.2f}" for v in m["max_abs_sway"]), ""))
-    rows.append((sc.case, "min distance between vessels", "", f"{m['min_distance_m']:.1f} m at {m['min_distance_time_s']:.0f} s", ""))
+    rows.append((sc.case, "min distance between vessels", "", f"{m['min_distance']:.1f} m at {m['min_distance_time']:.0f} s (vessels {m['min_distance_pair'][0]} and {m['min_distance_pair'][1]})", ""))
     return rows
 
 

@@ -3,15 +3,15 @@
 Config tables: design, case, title, [simulation], [vessels] (the real vessels),
 optional [virtual_vessels] (their models; default: the real ones), [graph],
 [formation] (+ [[formation.steps]]), [path], [speed] (+ [[speed.steps]]),
-[gains], [initial], optional [disturbance], [estimator], [faults], [report].
+[gains], [initial], optional [disturbance], [[faults]], [report].
 
 [gains] holds the guidance gains of Design 1 with the virtual vessels' damping
 gain K_dv (instead of K_d): K_dv, A, P (or Q), L1, L2, potential, sigma1,
 sigma2, beta; and the tracking gains of the real vessels: K_d, K_p, Gamma,
 Lambda (each one matrix/diagonal for all vessels or one per vessel).
 
-[estimator]: [[estimator.freeze]] tables (vessel = i, time = t) switch the bias
-estimator (3.81) of vessel i off from time t (Sec. 4.2.2).
+A [[faults]] table with kind = "estimator_freeze" switches the bias estimator
+(3.81) of its vessels off over its window (Sec. 4.2.2).
 
 [initial]: eta, nu, theta; eta_v, nu_v default to eta, nu (the virtual vessels
 start on the real ones); b_hat defaults to 0.
@@ -27,7 +27,8 @@ from ..designs.group_agreement import GroupAgreement
 from ..faults import NoFaults
 from ..vessel import stack
 from . import Scenario
-from .design1 import build_faults, build_guidance_gains, build_mission, guidance_metrics, header
+from .fault_config import build_faults
+from .design1 import build_guidance_gains, build_mission, guidance_metrics, header
 
 # What the thesis reports (Sec. 3.3.8, Figs. 3.14-3.17), and the acceptance used by the tests and the summary.
 THESIS = {
@@ -79,24 +80,6 @@ def check_kp(K, field):
         )
 
 
-def build_freeze(sec, r):
-    """[[estimator.freeze]] (vessel, time) -> freeze time per vessel (inf = never)."""
-    out = np.full(r, np.inf)
-    if sec is None:
-        return out
-    for st in sec.sections("freeze"):
-        v = st.raw("vessel")
-        if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= r:
-            raise C.ConfigError(f"{st.field('vessel')} = {v!r} is not a vessel; expected a number from 1 to {r}")
-        t = st.number("time", nonneg=True)
-        st.finish()
-        if np.isfinite(out[v - 1]):
-            raise C.ConfigError(f"{st.field('vessel')} = {v}: vessel {v}'s estimator freeze is given twice")
-        out[v - 1] = t
-    sec.finish()
-    return out
-
-
 def build(sec: C.Section, text: str = "") -> Scenario:
     case, title = header(sec)
     ts, settings = C.build_simulation(sec.section("simulation"), ClosedLoopGuidance.default_solver)
@@ -110,8 +93,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     track = tracking_gains(g, r)
     g.finish()
     b = C.build_disturbance(sec.section("disturbance", None))
-    freeze = build_freeze(sec.section("estimator", None), r)
-    faults = build_faults(sec.section("faults", None), r)
+    faults = build_faults(sec, r, "design2", np.asarray(B))
     isec = sec.section("initial")
     eta0 = isec.array("eta", (r, 3))
     nu0 = isec.array("nu", (r, 3), np.zeros((r, 3)))
@@ -139,7 +121,6 @@ def build(sec: C.Section, text: str = "") -> Scenario:
         guidance=guidance,
         vessels=stack(vessels),
         disturbance=np.asarray(b),
-        freeze_times=freeze,
         faults=faults,
         **track,
     )
@@ -188,7 +169,7 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     rows.append((sc.case, "surge speed of vessel 2 at end vs U_d", "converges to U_d", f"{m['surge_final'][min(1, len(m['surge_final']) - 1)]:.6f} vs {m['U_d_final']:.4f}", ""))
     rows.append((sc.case, "coordination time (inf-norm of z < %g)" % sc.options["coordination_threshold"], "", f"{m['coordination_time_s']:.0f} s", ""))
     rows.append((sc.case, "V (3.93): initial, final, max increase between saves", "non-increasing (3.96)", f"{m['lyapunov_initial']:.3g}, {m['lyapunov_final']:.2g}, {m['lyapunov_max_increase']:.2g}", ""))
-    rows.append((sc.case, "min distance between vessels", "", f"{m['min_distance_m']:.1f} m at {m['min_distance_time_s']:.0f} s", ""))
+    rows.append((sc.case, "min distance between vessels", "", f"{m['min_distance']:.1f} m at {m['min_distance_time']:.0f} s (vessels {m['min_distance_pair'][0]} and {m['min_distance_pair'][1]})", ""))
     return rows
 
 

@@ -17,7 +17,8 @@ from .. import config as C
 from ..designs.los_maneuvering import LosManeuvering
 from ..vessel import stack
 from . import Scenario
-from .design1 import build_faults, header
+from .design1 import header
+from .fault_config import build_faults
 
 
 # What the thesis reports, and the acceptance used by the tests and the summary.
@@ -134,7 +135,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     U_d = build_speed(sec.section("speed"))
     gains = build_gains(sec.section("gains"), r)
     b = C.build_disturbance(sec.section("disturbance", None))
-    faults = build_faults(sec.section("faults", None), r)
+    faults = build_faults(sec, r, "design3")
     isec = sec.section("initial")
     eta0 = isec.array("eta", (r, 3))
     nu0 = isec.array("nu", (r, 3), np.zeros((r, 3)))
@@ -173,7 +174,6 @@ def metrics(sc: Scenario, ds) -> dict:
     t_coord = M.settling_time(t, z1inf, thr)
     unc = z1inf >= thr
     after = t >= (t_coord + sc.options["settle_margin"]) if np.isfinite(t_coord) else np.zeros_like(t, bool)
-    dmin, kmin, pair = M.min_distance(ds.eta.values)
     fv = ds.frame_velocity.values
     # the errors settle to a floor that oscillates with the path (set by the integration
     # tolerance, docs/design3_stiffness.md): report the max over the last end_window s too
@@ -200,9 +200,6 @@ def metrics(sc: Scenario, ds) -> dict:
         "frame_surge_final": float(fv[-1, 0]),
         "frame_sway_max_abs_after_coordination": float(np.max(np.abs(fv[after, 1]))) if after.any() else float("nan"),
         "U_d_final": float(ds.U_d.values[-1]),
-        "min_distance_m": dmin,
-        "min_distance_time_s": float(t[kmin]),
-        "min_distance_pair": list(pair),
     }
 
 
@@ -227,7 +224,7 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     rows.append((sc.case, "|zeta3 - psi_los| at coordination", "still large (LOS turn after coordination)", f"{m['zeta3_tilde_at_coordination']:.3g}", ""))
     rows.append((sc.case, "surge speed of F at end vs U_d", "U_d", f"{m['frame_surge_final']:.4f} vs {m['U_d_final']:.4f}", ""))
     rows.append((sc.case, "max |sway| per vessel", "", ", ".join(f"{v:.2f}" for v in m["max_abs_sway"]), ""))
-    rows.append((sc.case, "min distance between vessels", "", f"{m['min_distance_m']:.1f} m at {m['min_distance_time_s']:.0f} s", ""))
+    rows.append((sc.case, "min distance between vessels", "", f"{m['min_distance']:.1f} m at {m['min_distance_time']:.0f} s (vessels {m['min_distance_pair'][0]} and {m['min_distance_pair'][1]})", ""))
     return rows
 
 

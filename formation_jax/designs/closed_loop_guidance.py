@@ -42,9 +42,10 @@ The real vessels are subject to the constant Earth-frame disturbance b (2.9),
 only in the plant and in the diagnostic b_tilde_i = b_hat_i - b (3.79) and
 the Lyapunov function V of (3.93).
 
-The bias estimator of vessel i is switched off (b_hat_i_dot = 0) from
-`freeze_times[i]` (inf = never), the remedy of Sec. 4.2.2 for estimator
-wind-up under surge saturation.
+The bias estimator of vessel i is switched off (b_hat_i_dot = 0) by an
+`faults.EstimatorFreeze` fault, the remedy of Sec. 4.2.2 for estimator
+wind-up under surge saturation. A `faults.LinkLoss` on a link of the graph
+acts on the guidance system (the virtual vessels exchange z_k over the links).
 """
 
 from __future__ import annotations
@@ -55,10 +56,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ..closed_loop import Control
 from ..faults import NoFaults
 from ..kinematics import angle_error, rotation
 from ..vessel import Vessel
-from .common import Design, plant_acceleration, quadratic_sum, unit_rate
+from .common import Design, quadratic_sum, unit_rate
 from .group_agreement import GroupAgreement
 
 
@@ -77,9 +79,8 @@ class ClosedLoopGuidance(Design):
     K_p: jnp.ndarray  # (r, 3, 3) K_pi = diag(k_p, k_p, k_psi)               (3.76)
     Lambda: jnp.ndarray  # (r, 3, 3) K_pi Lambda_i > 0                       (3.77)
     Gamma: jnp.ndarray  # (r, 3, 3) Gamma_i = Gamma_i^T > 0                   (3.81)
-    disturbance: jnp.ndarray = eqx.field(default_factory=lambda: jnp.zeros(3))  # b (2.9), Earth frame
-    freeze_times: jnp.ndarray | None = None  # (r,) estimator switched off from this time; inf = never
-    faults: Any = NoFaults()
+    disturbance: jnp.ndarray = eqx.field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b (2.9), Earth frame
+    faults: Any = eqx.field(kw_only=True, default_factory=NoFaults)
 
     name: ClassVar[str] = "design2"
     # Sec. 3.3.8 measured (benchmarks/RESULTS.md): Tsit5 is cheaper than Kvaerno5 at rtol = atol = 1e-8.
@@ -103,11 +104,6 @@ class ClosedLoopGuidance(Design):
     @property
     def path(self):
         return self.guidance.path
-
-    def _freeze(self):
-        if self.freeze_times is None:
-            return jnp.full((self.r,), jnp.inf)
-        return jnp.asarray(self.freeze_times, dtype=float)
 
     @staticmethod
     def tracking_error(eta_i, eta_vi):
@@ -154,18 +150,18 @@ class ClosedLoopGuidance(Design):
         return tau, s1, s2, nu_r
 
     # ------------------------------------------------------------- closed loop
-    def evaluate(self, t, y):
-        """Every signal of the closed loop at (t, y): derivatives and diagnostics."""
+    def control(self, t, y, sensed):
+        """Design 2's controller: the guidance system on the virtual vessels and the
+        tracking laws (3.80), (3.81) of the real vessels."""
         g = self.guidance
         eta, nu, eta_v, nu_v, theta, b_hat = y["eta"], y["nu"], y["eta_v"], y["nu_v"], y["theta"], y["b_hat"]
         idx = jnp.arange(self.r)
         Rs = jax.vmap(rotation)(eta[:, 2])
-        eta_dot = jnp.einsum("rij,rj->ri", Rs, nu)
 
         # guidance system: Design 1 on the virtual vessels (3.83)-(3.87), delta_vi (3.94) added to alpha_i
         s1 = jax.vmap(self.tracking_error)(eta, eta_v)
         delta_v = jax.vmap(self.attraction)(eta, eta_v, self.K_p, s1)
-        c = g.coordination(t, eta_v, nu_v, theta, extra_input=delta_v)
+        c = g.coordination(t, eta_v, nu_v, theta, extra_input=delta_v, links=sensed.links)
         tau_v, nu_v_dot, zeta, v_d, v_d_dot = c["tau_command"], c["nu_dot"], c["zeta"], c["v_d"], c["v_d_dot"]
         z = c["z"]
 
@@ -174,12 +170,8 @@ class ClosedLoopGuidance(Design):
             self.tracking_law, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None, None, 0)
         )(self.vessels, self.K_d, self.K_p, self.Lambda, eta, nu, b_hat, eta_v, nu_v, nu_v_dot, v_d, v_d_dot, t, idx)
         b_hat_rate = jnp.einsum("rij,rjk,rk->ri", self.Gamma, Rs, s2)
-        estimating = t < self._freeze()
-        b_hat_dot = jnp.where(estimating[:, None], b_hat_rate, 0.0)
-
-        # plant (3.66) with the unknown disturbance b
-        tau = self.faults.apply(t, tau_cmd, eta, nu)
-        nu_dot = plant_acceleration(self.vessels, eta, nu, tau, self.disturbance)
+        estimating = sensed.estimator
+        b_hat_dot = estimating[:, None] * b_hat_rate
 
         b_tilde = b_hat - self.disturbance[None, :]
         # V of (3.93), with b_tilde from the true b (a diagnostic only)
@@ -195,17 +187,7 @@ class ClosedLoopGuidance(Design):
             + quadratic_sum(s1, jnp.einsum("rij,rjk->rik", self.K_p, self.Lambda))
             + quadratic_sum(s2, self.K_d)
         )
-        return {
-            "derivative": {
-                "eta": eta_dot,
-                "nu": nu_dot,
-                "eta_v": c["eta_dot"],
-                "nu_v": nu_v_dot,
-                "theta": c["theta_dot"],
-                "b_hat": b_hat_dot,
-            },
-            "tau": tau,
-            "tau_command": tau_cmd,
+        signals = {
             "tau_v": tau_v,
             **c["signals"],
             "s1": s1,
@@ -213,18 +195,26 @@ class ClosedLoopGuidance(Design):
             "nu_r": nu_r,
             "delta_v": delta_v,
             "b_tilde": b_tilde,
-            "estimating": estimating.astype(float),
-            "lyapunov": V,
-            "lyapunov_rate_bound": V_dot_bound,
+            "estimating": estimating,
         }
+        return Control(
+            tau=tau_cmd,
+            derivative={"eta_v": c["eta_dot"], "nu_v": nu_v_dot, "theta": c["theta_dot"], "b_hat": b_hat_dot},
+            signals=signals,
+            lyapunov=V,
+            lyapunov_rate_bound=V_dot_bound,
+            formation_error=jnp.max(jnp.abs(z)),
+            path_error=jnp.max(jnp.abs(c["q"])),
+            path_following=c["signals"]["sigma2"] * c["signals"]["beta"],
+        )
 
     @property
-    def jump_times(self):
-        """Schedule steps, fault times and the finite estimator freeze times."""
-        ft = self._freeze()
-        # inf (never) would be an unreachable jump time; map it to t = -1e30 (before any solve)
-        ft = jnp.where(jnp.isfinite(ft), ft, -1e30)
-        return jnp.concatenate([self.guidance.jump_times, self.faults.jump_times, ft])
+    def n_links(self):
+        return self.guidance.n_links
+
+    @property
+    def schedule_times(self):
+        return self.guidance.schedule_times
 
     def initial_state(self, eta0, nu0, theta0, eta_v0=None, nu_v0=None, b_hat0=None):
         """Initial state; by default the virtual vessels start on the real ones and b_hat = 0 (Sec. 3.3.8)."""

@@ -4,35 +4,66 @@ vessel's own acceleration without an algebraic loop ((3.59)-(3.61))."""
 
 from __future__ import annotations
 
+import abc
+from typing import Any
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .. import closed_loop
+
 
 class Design(eqx.Module):
-    """Base of the designs: subclasses implement `evaluate(t, y) -> dict` with the
-    state derivative under "derivative" and the Lyapunov function under "lyapunov"."""
+    """Base of the designs: a design is a controller. It provides `control` (the
+    commanded tau and the rates of its own states, `closed_loop.Control`) and the
+    fields the closed loop needs (the vessels, the disturbance of the plant, the
+    fault chain); `closed_loop` assembles controller, faults and plant once for all
+    designs, so `evaluate`, `vector_field` and `jump_times` live here."""
+
+    vessels: eqx.AbstractVar[Any]
+    disturbance: eqx.AbstractVar[Any]
+    faults: eqx.AbstractVar[Any]
+
+    @abc.abstractmethod
+    def control(self, t, y, sensed):
+        """closed_loop.Control at (t, y), given what the faults let through (`faults.Sensed`)."""
+
+    @property
+    @abc.abstractmethod
+    def n_links(self) -> int:
+        """Number of communication channels a LinkLoss fault can cut."""
+
+    @property
+    @abc.abstractmethod
+    def schedule_times(self):
+        """Step times of the design's reference filters (jump times)."""
 
     def evaluate(self, t, y):
-        raise NotImplementedError
+        """Every signal of the closed loop at (t, y): "derivative", "tau", "lyapunov", ..."""
+        return closed_loop.evaluate(self, t, y)
 
     def vector_field(self, t, y, args=None):
         """The closed-loop right-hand side dy/dt (diffrax's ODETerm signature)."""
-        return self.evaluate(t, y)["derivative"]
+        return closed_loop.vector_field(self, t, y)
+
+    def observe(self, t, y, args=None):
+        """closed_loop.Observation at (t, y) (diffrax's SaveAt(fn=...) signature)."""
+        return closed_loop.observe(self, t, y)
 
     def lyapunov(self, t, y):
         """The design's Lyapunov function at (t, y)."""
         return self.evaluate(t, y)["lyapunov"]
 
+    @property
+    def jump_times(self):
+        """Schedule steps and fault window edges, for the step-size controller."""
+        return jnp.concatenate([jnp.atleast_1d(self.schedule_times), self.faults.jump_times])
+
 
 def unit_rate(t):
     """dt/dt = 1: the time tangent of a jvp along a trajectory."""
     return jnp.ones_like(t)
-
-
-def plant_acceleration(vessels, eta, nu, tau, b):
-    """nu_dot of every vessel from (2.9b) with the applied tau and the Earth-frame disturbance b."""
-    return jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, b))(vessels, eta[:, 2], nu, tau)
 
 
 def quadratic_sum(x, W):

@@ -31,13 +31,14 @@ import jax
 import jax.numpy as jnp
 
 from ..activation import Exponential, One, QuadraticPotential
+from ..closed_loop import Control
 from ..faults import NoFaults
 from ..kinematics import angle_error, rotation
 from ..paths import Path
 from ..schedules import Schedule
 from ..speed import SpeedAssignment
 from ..vessel import Vessel
-from .common import Design, plant_acceleration, quadratic_sum, resolve_acceleration, unit_rate
+from .common import Design, quadratic_sum, resolve_acceleration, unit_rate
 
 
 class GroupAgreement(Design):
@@ -58,9 +59,16 @@ class GroupAgreement(Design):
     sigma1: Any = Exponential(2.5)
     sigma2: Any = Exponential(2.5)
     beta: Any = One()
-    disturbance: jnp.ndarray = eqx.field(default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
-    faults: Any = NoFaults()
+    disturbance: jnp.ndarray = eqx.field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
+    faults: Any = eqx.field(kw_only=True, default_factory=NoFaults)
     leader: int = eqx.field(static=True, default=0)
+    # Frame of the damping gain: "body" (thesis (3.9): -K_d zeta_i) or "earth" (the
+    # conference paper of Appendix D, its (19): -R(psi_i)^T K_d (x0_i_dot - v_d)).
+    damping_frame: str = eqx.field(static=True, default="body")
+
+    def __check_init__(self):
+        if self.damping_frame not in ("body", "earth"):
+            raise ValueError(f"damping_frame must be 'body' or 'earth', got {self.damping_frame!r}")
 
     name: ClassVar[str] = "design1"
     default_solver: ClassVar[str] = "Tsit5"
@@ -91,19 +99,24 @@ class GroupAgreement(Design):
         q = x0_leader - pd
         return q.at[2].set(angle_error(x0_leader[2], pd[2]))
 
-    def activations(self, z, q):
-        """(sigma_1, sigma_2, beta) of |z|_L1^2 and |q|_L2^2 (3.17)-(3.19)."""
+    def activations(self, z, q, links=None):
+        """(sigma_1, sigma_2, beta) of |z|_L1^2 and |q|_L2^2 (3.17)-(3.19).
+
+        `links` (p,) in [0, 1]: availability of each link; a lost link's z_k is not
+        received, so it drops out of |z|_L1^2 (faults.LinkLoss)."""
+        if links is not None:
+            z = z * links[:, None]
         zf = z.reshape(-1)
         sz = zf @ self.L1 @ zf
         sq = q @ self.L2 @ q
         return self.sigma1(sz), self.sigma2(sz), self.beta(sq)
 
-    def guidance(self, eta, theta, t):
+    def guidance(self, eta, theta, t, links=None):
         """Common velocity input v_d (3.19) and theta_dot (3.20), (3.22) from the vessels' poses."""
         x0 = self.frp(eta, t)
         z = self.sync_errors(x0)
         q = self.path_error(x0[self.leader], theta)
-        s1, s2, b = self.activations(z, q)
+        s1, s2, b = self.activations(z, q, links)
         pd1 = self.path.d1(theta)
         vs = self.speed.v_s(theta, t)
         v_d = s1 * (self.A @ q) + s2 * b * pd1 * vs
@@ -111,17 +124,21 @@ class GroupAgreement(Design):
         theta_dot = s2 * b * vs - omega
         return v_d, theta_dot
 
-    def guidance_rates(self, eta, eta_dot, theta, t):
+    def guidance_rates(self, eta, eta_dot, theta, t, links=None):
         """(v_d, v_d_dot, theta_dot): v_d_dot by a jvp along (eta_dot, theta_dot, 1)."""
-        _, theta_dot = self.guidance(eta, theta, t)
+        _, theta_dot = self.guidance(eta, theta, t, links)
         v_d, v_d_dot = jax.jvp(
-            lambda e, th, tt: self.guidance(e, th, tt)[0], (eta, theta, t), (eta_dot, theta_dot, unit_rate(t))
+            lambda e, th, tt: self.guidance(e, th, tt, links)[0], (eta, theta, t), (eta_dot, theta_dot, unit_rate(t))
         )
         return v_d, v_d_dot, theta_dot
 
-    def synchronization_input(self, eta, z):
-        """alpha_i = -R(psi_i)^T sum_k b_ik gamma_k(z_k) (3.11), shape (r, 3)."""
+    def synchronization_input(self, eta, z, links=None):
+        """alpha_i = -R(psi_i)^T sum_k b_ik gamma_k(z_k) (3.11), shape (r, 3).
+
+        A lost link (availability 0 in `links`) contributes nothing to either end."""
         gam = jax.vmap(self.potential.gradient)(z)  # (p, 3)
+        if links is not None:
+            gam = gam * links[:, None]
         force = self.B @ gam  # (r, 3), Earth frame
         return -jnp.einsum("rji,rj->ri", jax.vmap(rotation)(eta[:, 2]), force)
 
@@ -143,18 +160,23 @@ class GroupAgreement(Design):
 
         def tau_fn(nu_dot):
             _, f2_dot = jax.jvp(f2_fn, (eta_i, nu_i, v_d, t), (R @ nu_i, nu_dot, v_d_dot, unit_rate(t)))
-            return (vessel.damping(nu_i) + vessel.coriolis(nu_i)) @ f2 + vessel.M @ f2_dot - K_d @ zeta + alpha_i
+            return (vessel.damping(nu_i) + vessel.coriolis(nu_i)) @ f2 + vessel.M @ f2_dot - K_eff @ zeta + alpha_i
+
+        # Earth frame (Appendix D, (19)): K_d acts on x0_dot - v_d = R zeta, i.e. R^T K_d R on zeta;
+        # for K_d = diag(a, a, b) the two forms coincide.
+        K_eff = R.T @ K_d @ R if self.damping_frame == "earth" else K_d
 
         J = vessel.M @ jax.jacfwd(f2_fn, argnums=1)(eta_i, nu_i, v_d, t)
         tau, nu_dot = resolve_acceleration(tau_fn, J, vessel, nu_i)
         return tau, nu_dot, zeta
 
     # ------------------------------------------------------------- closed loop
-    def coordination(self, t, eta, nu, theta, extra_input=None):
+    def coordination(self, t, eta, nu, theta, extra_input=None, links=None):
         """Design 1's guidance (3.19)-(3.22) and vessel laws (3.9) for vessels at (eta, nu).
 
         `extra_input` (r, 3) is added to alpha_i in every vessel law: Design 2 passes
-        its attraction term delta_vi (3.83) here. Returns a dict with the kinematics
+        its attraction term delta_vi (3.83) here. `links` (p,): availability of each
+        link (faults.LinkLoss). Returns a dict with the kinematics
         (eta_dot), the guidance (x0, z, q, v_d, v_d_dot, theta_dot), the commanded tau,
         the model acceleration nu_dot of (3.60), zeta, and the diagnostic `signals`.
         """
@@ -163,13 +185,13 @@ class GroupAgreement(Design):
         x0 = self.frp(eta, t)
         z = self.sync_errors(x0)
         q = self.path_error(x0[self.leader], theta)
-        v_d, v_d_dot, theta_dot = self.guidance_rates(eta, eta_dot, theta, t)
-        alpha = self.synchronization_input(eta, z)
+        v_d, v_d_dot, theta_dot = self.guidance_rates(eta, eta_dot, theta, t, links)
+        alpha = self.synchronization_input(eta, z, links)
         inputs = alpha if extra_input is None else alpha + extra_input
         tau, nu_dot, zeta = jax.vmap(self.vessel_law, in_axes=(0, 0, 0, 0, None, None, 0, None, 0))(
             self.vessels, self.K_d, eta, nu, v_d, v_d_dot, inputs, t, jnp.arange(self.r)
         )
-        s1, s2, b = self.activations(z, q)
+        s1, s2, b = self.activations(z, q, links)
         signals = {
             "x0": x0,
             "z": z,
@@ -192,24 +214,36 @@ class GroupAgreement(Design):
         """V_{z,zeta} of (3.44): sum_k P_k(z_k) + sum_i 1/2 zeta_i^T M_i zeta_i."""
         return jnp.sum(jax.vmap(self.potential)(z)) + 0.5 * quadratic_sum(zeta, self.vessels.M)
 
-    def evaluate(self, t, y):
-        """Every signal of the closed loop at (t, y): derivatives and diagnostics."""
+    def control(self, t, y, sensed):
+        """Design 1's controller: (3.9) for every vessel, theta_dot (3.20)."""
         eta, nu, theta = y["eta"], y["nu"], y["theta"]
-        c = self.coordination(t, eta, nu, theta)
-        tau = self.faults.apply(t, c["tau_command"], eta, nu)
-        nu_dot = plant_acceleration(self.vessels, eta, nu, tau, self.disturbance)
-        return {
-            "derivative": {"eta": c["eta_dot"], "nu": nu_dot, "theta": c["theta_dot"]},
-            "tau": tau,
-            "tau_command": c["tau_command"],
-            **c["signals"],
-            "lyapunov": self.sync_lyapunov(c["z"], c["zeta"]),
-            "lyapunov_rate_bound": -quadratic_sum(c["zeta"], self.K_d),  # (3.46)
-        }
+        c = self.coordination(t, eta, nu, theta, links=sensed.links)
+        sig = c["signals"]
+        return Control(
+            tau=c["tau_command"],
+            derivative={"theta": c["theta_dot"]},
+            signals=sig,
+            lyapunov=self.sync_lyapunov(c["z"], c["zeta"]),
+            lyapunov_rate_bound=-quadratic_sum(c["zeta"], self.damping_gains(eta)),  # (3.46)
+            formation_error=jnp.max(jnp.abs(c["z"])),
+            path_error=jnp.max(jnp.abs(c["q"])),
+            path_following=sig["sigma2"] * sig["beta"],
+        )
+
+    def damping_gains(self, eta):
+        """K_d as it acts on zeta_i: K_di (body frame) or R(psi_i)^T K_di R(psi_i) (Earth frame)."""
+        if self.damping_frame == "earth":
+            Rs = jax.vmap(rotation)(eta[:, 2])
+            return jnp.einsum("rji,rjk,rkl->ril", Rs, self.K_d, Rs)
+        return self.K_d
 
     @property
-    def jump_times(self):
-        return jnp.concatenate([self.formation.times, self.speed.U_d.times, self.faults.jump_times])
+    def n_links(self):
+        return self.B.shape[1]
+
+    @property
+    def schedule_times(self):
+        return jnp.concatenate([self.formation.times, self.speed.U_d.times])
 
     def initial_state(self, eta0, nu0, theta0):
         return {"eta": jnp.asarray(eta0, float), "nu": jnp.asarray(nu0, float), "theta": jnp.asarray(theta0, float)}

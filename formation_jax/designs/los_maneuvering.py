@@ -63,12 +63,13 @@ import jax
 import jax.numpy as jnp
 
 from ..activation import Exponential
+from ..closed_loop import Control
 from ..faults import NoFaults
 from ..kinematics import angle_error, rotation, rotation2
 from ..paths import Path
 from ..schedules import Schedule
 from ..vessel import Vessel
-from .common import Design, plant_acceleration, quadratic_sum
+from .common import Design, quadratic_sum
 
 S2D = jnp.array([[0.0, -1.0], [1.0, 0.0]])
 
@@ -127,8 +128,8 @@ class LosManeuvering(Design):
     sigma2: Any = Exponential(0.2)
     sigma3: Any = Exponential(0.2)
     omega_l: Any = 100.0
-    disturbance: jnp.ndarray = eqx.field(default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
-    faults: Any = NoFaults()
+    disturbance: jnp.ndarray = eqx.field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
+    faults: Any = eqx.field(kw_only=True, default_factory=NoFaults)
     relative_heading: bool = eqx.field(static=True, default=False)
 
     name: ClassVar[str] = "design3"
@@ -163,13 +164,16 @@ class LosManeuvering(Design):
             l_dot = l_dot.at[:, 2].set(xi[:, 1])
         return l, l_dot
 
-    def frame_terms(self, zeta, eta, theta, t, xi) -> FrameTerms:
-        """f_zeta (3.152)-(3.154), f_theta (3.151) and the errors they are built from."""
+    def frame_terms(self, zeta, eta, theta, t, xi, links=None) -> FrameTerms:
+        """f_zeta (3.152)-(3.154), f_theta (3.151) and the errors they are built from.
+
+        `links` (r,) in [0, 1]: availability of each vessel's link to the frame update
+        (faults.LinkLoss); a lost vessel's z_1i drops out of |z_1|_L^2."""
         l, l_dot = self.configuration(t, xi)
         eta_d = jax.vmap(desired_pose, in_axes=(None, 0))(zeta, l)
         z1 = eta - eta_d
         z1 = z1.at[:, 2].set(angle_error(eta[:, 2], eta_d[:, 2]))  # Sec. 3.4.5.1
-        zf = z1.reshape(-1)
+        zf = (z1 if links is None else z1 * links[:, None]).reshape(-1)
         z1_L = zf @ self.L @ zf
         s1, s2 = self.sigma1(z1_L), self.sigma2(z1_L)
         U = self.U_d(t)
@@ -199,9 +203,9 @@ class LosManeuvering(Design):
         )
 
     # ------------------------------------------------------------ backstepping
-    def virtual_control(self, zeta, eta, theta, t, xi):
+    def virtual_control(self, zeta, eta, theta, t, xi, links=None):
         """alpha_i (3.158) for all vessels, shape (r, 3), and the FrameTerms."""
-        fr = self.frame_terms(zeta, eta, theta, t, xi)
+        fr = self.frame_terms(zeta, eta, theta, t, xi, links)
 
         def one(eta_i, l_i, l_dot_i, A1_i, z1_i):
             # eta_di^zeta f_zeta + eta_di^t = d/dt eta_di along (zeta_dot = f_zeta, l_dot)
@@ -216,20 +220,23 @@ class LosManeuvering(Design):
         xi = self._xi(xi)
         return self.virtual_control(zeta, eta, theta, t, xi)[0]
 
-    def V3(self, zeta, eta, nu, theta, t, xi=None):
-        """V_3 = sum z_1i^T P_1i z_1i + z_2i^T M_i z_2i + rho/2 zeta3_tilde^2 (3.166)."""
+    def V3(self, zeta, eta, nu, theta, t, xi=None, links=None):
+        """V_3 = sum z_1i^T P_1i z_1i + z_2i^T M_i z_2i + rho/2 zeta3_tilde^2 (3.166).
+
+        With `links`, the frame update's view: a vessel whose link is lost is left out."""
         xi = self._xi(xi)
-        alpha, fr = self.virtual_control(zeta, eta, theta, t, xi)
-        return self._V3(fr, nu - alpha)
+        alpha, fr = self.virtual_control(zeta, eta, theta, t, xi, links)
+        return self._V3(fr, nu - alpha, links)
 
-    def _V3(self, fr, z2):
-        return (
-            quadratic_sum(fr.z1, self.P1) + quadratic_sum(z2, self.vessels.M) + 0.5 * self.rho * fr.zeta3_tilde**2
-        )
+    def _V3(self, fr, z2, links=None):
+        z1 = fr.z1
+        if links is not None:
+            z1, z2 = z1 * links[:, None], z2 * links[:, None]
+        return quadratic_sum(z1, self.P1) + quadratic_sum(z2, self.vessels.M) + 0.5 * self.rho * fr.zeta3_tilde**2
 
-    def V3_gradient(self, zeta, eta, nu, theta, t, xi=None):
+    def V3_gradient(self, zeta, eta, nu, theta, t, xi=None, links=None):
         """V_3^zeta (3.167), a 3-vector, by forward-mode autodiff."""
-        return jax.jacfwd(self.V3)(zeta, eta, nu, theta, t, xi)
+        return jax.jacfwd(self.V3)(zeta, eta, nu, theta, t, xi, links)
 
     def heading_filter(self, xi, fr, U):
         """(xi_dot, psi_r) of algorithm (3.188); xi = (psi_c, psi_c_dot, psi_c_ddot) per vessel."""
@@ -249,15 +256,22 @@ class LosManeuvering(Design):
         return jnp.zeros((self.r, 3)) if xi is None else xi
 
     # ------------------------------------------------------------- closed loop
-    def evaluate(self, t, y):
-        """Every signal of the closed loop at (t, y): derivatives and diagnostics."""
+    def control(self, t, y, sensed):
+        """Design 3's controller: the frame and path dynamics (3.149)-(3.154), the
+        filtered gradient (3.168) and the law (3.164) for every vessel.
+
+        A lost vessel link (faults.LinkLoss over the vessels) means the frame update no
+        longer receives that vessel's state: its z_1i leaves |z_1|_L^2 (the activations)
+        and its terms leave the gradient V_3^zeta; the vessel still receives zeta
+        (broadcast) and tracks its slot eta_di with its own law."""
+        links = sensed.links
         eta, nu, theta, zeta, om = y["eta"], y["nu"], y["theta"], y["zeta"], y["omega_zeta"]
         xi = y["psi_c"] if self.relative_heading else jnp.zeros((self.r, 3))
         t = jnp.asarray(t, dtype=eta.dtype)
         Rs = jax.vmap(rotation)(eta[:, 2])
         eta_dot = jnp.einsum("rij,rj->ri", Rs, nu)
 
-        alpha, fr = self.virtual_control(zeta, eta, theta, t, xi)
+        alpha, fr = self.virtual_control(zeta, eta, theta, t, xi, links)
         if self.relative_heading:
             xi_dot, psi_r = self.heading_filter(xi, fr, self.U_d(t))
         else:
@@ -265,12 +279,12 @@ class LosManeuvering(Design):
 
         # delta_i (3.162): the rate of alpha along (f_zeta, R nu, f_theta, 1, xi_dot)
         _, delta = jax.jvp(
-            lambda zz, ee, th, tt, xx: self.virtual_control(zz, ee, th, tt, xx)[0],
+            lambda zz, ee, th, tt, xx: self.virtual_control(zz, ee, th, tt, xx, links)[0],
             (zeta, eta, theta, t, xi),
             (fr.f_zeta, eta_dot, fr.f_theta, jnp.ones_like(t), xi_dot),
         )
         z2 = nu - alpha
-        V3_zeta = self.V3_gradient(zeta, eta, nu, theta, t, xi)  # (3.167)
+        V3_zeta = self.V3_gradient(zeta, eta, nu, theta, t, xi, links)  # (3.167)
 
         def law(vessel, P1, K_d, R, z1_i, z2_i, nu_i, alpha_i, delta_i):
             return (
@@ -281,12 +295,10 @@ class LosManeuvering(Design):
             )  # (3.164)
 
         tau_cmd = jax.vmap(law)(self.vessels, self.P1, self.K_d, Rs, fr.z1, z2, nu, alpha, delta)
-        tau = self.faults.apply(t, tau_cmd, eta, nu)
-        nu_dot = plant_acceleration(self.vessels, eta, nu, tau, self.disturbance)
         zeta_dot = fr.f_zeta - om  # (3.149)
         om_dot = self.A_zeta @ (-om + self.mu_zeta * V3_zeta)  # (3.168)
 
-        derivative = {"eta": eta_dot, "nu": nu_dot, "theta": fr.f_theta, "zeta": zeta_dot, "omega_zeta": om_dot}
+        derivative = {"theta": fr.f_theta, "zeta": zeta_dot, "omega_zeta": om_dot}
         if self.relative_heading:
             derivative["psi_c"] = xi_dot
 
@@ -302,9 +314,6 @@ class LosManeuvering(Design):
         # velocity of F in its own axes: (surge, sway, yaw rate)
         frame_velocity = rotation(zeta[2]).T @ zeta_dot
         out = {
-            "derivative": derivative,
-            "tau": tau,
-            "tau_command": tau_cmd,
             "eta_d": fr.eta_d,
             "z1": fr.z1,
             "z2": z2,
@@ -323,17 +332,28 @@ class LosManeuvering(Design):
             "U_d": self.U_d(t),
             "sigma1": fr.sigma1,
             "sigma2": fr.sigma2,
-            "lyapunov": V4,
-            "lyapunov_rate_bound": V4_bound,
         }
         if self.relative_heading:
             out["psi_r"] = psi_r
             out["sigma3"] = self.sigma3(fr.z1_L)
-        return out
+        return Control(
+            tau=tau_cmd,
+            derivative=derivative,
+            signals=out,
+            lyapunov=V4,
+            lyapunov_rate_bound=V4_bound,
+            formation_error=jnp.max(jnp.abs(fr.z1)),
+            path_error=jnp.maximum(jnp.abs(fr.cross_track), jnp.abs(fr.along_track)),
+            path_following=fr.sigma1,
+        )
 
     @property
-    def jump_times(self):
-        return jnp.concatenate([self.formation.times, self.U_d.times, self.faults.jump_times])
+    def n_links(self):
+        return self.r
+
+    @property
+    def schedule_times(self):
+        return jnp.concatenate([self.formation.times, self.U_d.times])
 
     def initial_state(self, eta0, nu0, theta0, zeta0, omega_zeta0=None, psi_c0=None):
         y = {

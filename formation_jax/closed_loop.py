@@ -1,0 +1,123 @@
+"""The closed loop, assembled once for every design (DESIGN.md, "The data flow"):
+
+    sensed = faults.sensed(t)                     what the controller receives
+    control = design.control(t, y, sensed)       commanded tau + the design's own state rates
+    tau = faults.actuate(t, control.tau, ...)     applied tau
+    nu_dot = plant.acceleration(eta, nu, tau)     (2.9b) with the disturbance b
+    eta_dot = R(psi) nu                           (2.9a)
+
+A design (`designs.common.Design`) provides only `control`; the plant, the
+fault chain and the assembly live here. `observe` is what a batch keeps of
+the loop at each saved time (a few scalars, through diffrax's SaveAt(fn=...)),
+so safety summaries are accumulated during the solve instead of recomputed
+from stored trajectories.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from .faults import Plant
+
+
+class Control(eqx.Module):
+    """What a design's controller returns at (t, y).
+
+    tau: (r, 3) commanded generalized forces (before the faults)
+    derivative: rates of the design's own states (theta, virtual vessels, estimates, zeta, ...)
+    signals: diagnostic signals (named arrays) written into trajectory.nc
+    lyapunov, lyapunov_rate_bound: the design's Lyapunov function and the bound on its rate
+    formation_error: the thesis's formation (synchronization) error norm (|z|_inf or |z_1|_inf)
+    path_error: the thesis's path error norm (|q|_inf, or max(|e|, |s|) for Design 3)
+    path_following: the weight in [0, 1] of the path-following phase (sigma_2 or sigma_1)
+    """
+
+    tau: Float[Array, "r 3"]
+    derivative: dict
+    signals: dict
+    lyapunov: Float[Array, ""]
+    lyapunov_rate_bound: Float[Array, ""]
+    formation_error: Float[Array, ""]
+    path_error: Float[Array, ""]
+    path_following: Float[Array, ""]
+
+
+class Observation(eqx.Module):
+    """The closed loop at one time, as a batch keeps it (all scalars).
+
+    min_distance: smallest distance between two vessels [m]; pair: which (0-based i < j)
+    formation_error, path_error, path_following: as in `Control`
+    effort: sum_i |tau_i|^2 of the applied forces
+    at_limit: 1 if a surge or force limit binds on any vessel, else 0
+    """
+
+    min_distance: Float[Array, ""]
+    pair: Int[Array, " 2"]
+    formation_error: Float[Array, ""]
+    path_error: Float[Array, ""]
+    path_following: Float[Array, ""]
+    effort: Float[Array, ""]
+    at_limit: Float[Array, ""]
+
+
+def plant_of(design) -> Plant:
+    return Plant(vessels=design.vessels, disturbance=design.disturbance)
+
+
+def step(design, t, y):
+    """(Control, applied tau, full state derivative, at_limit (r,)) at (t, y)."""
+    eta, nu = y["eta"], y["nu"]
+    t = jnp.asarray(t, dtype=eta.dtype)
+    r = eta.shape[0]
+    sensed = design.faults.sensed(t, design.n_links, r)
+    control = design.control(t, y, sensed)
+    plant = plant_of(design)
+    tau, at_limit = design.faults.actuate_and_limits(t, control.tau, eta, nu, plant)
+    derivative = {"eta": plant.kinematics(eta, nu), "nu": plant.acceleration(eta, nu, tau), **control.derivative}
+    return control, tau, derivative, at_limit
+
+
+def evaluate(design, t, y) -> dict:
+    """Every signal of the closed loop at (t, y): the derivative and the diagnostics."""
+    control, tau, derivative, at_limit = step(design, t, y)
+    return {
+        "derivative": derivative,
+        "tau": tau,
+        "tau_command": control.tau,
+        **control.signals,
+        "at_limit": at_limit,
+        "lyapunov": control.lyapunov,
+        "lyapunov_rate_bound": control.lyapunov_rate_bound,
+    }
+
+
+def vector_field(design, t, y):
+    return step(design, t, y)[2]
+
+
+def pairwise_min_distance(p):
+    """(min distance, (i, j)) over all pairs i < j of the positions p (r, 2)."""
+    r = p.shape[0]
+    if r < 2:
+        return jnp.asarray(jnp.inf), jnp.zeros(2, dtype=jnp.int32)
+    iu, ju = jnp.triu_indices(r, 1)
+    d = jnp.sqrt(jnp.sum((p[iu] - p[ju]) ** 2, axis=-1))
+    k = jnp.argmin(d)
+    return d[k], jnp.stack([iu[k], ju[k]]).astype(jnp.int32)
+
+
+def observe(design, t, y) -> Observation:
+    """The Observation at (t, y) (diffrax SaveAt(fn=...) signature without args)."""
+    control, tau, _, limit = step(design, t, y)
+    d, pair = pairwise_min_distance(y["eta"][:, :2])
+    return Observation(
+        min_distance=d,
+        pair=pair,
+        formation_error=control.formation_error,
+        path_error=control.path_error,
+        path_following=control.path_following,
+        effort=jnp.sum(tau**2),
+        at_limit=jnp.max(limit),
+    )
