@@ -4,7 +4,17 @@ Implements the three formation-control designs of Thorvaldsen (NTNU, 2011) as pu
 JAX functions over equinox pytrees, integrated with diffrax.
 """
 
-import jax
+import os
+
+# Runtime checks inside compiled code (equinox's error_if, reached through diffrax)
+# return NaN instead of raising through a host callback: solves then have no host
+# callbacks, so their executables can be kept in JAX's persistent compilation cache
+# and exported (formation_jax.aot). Failures are not lost: every solve reports
+# diffrax's RESULTS and a success flag that also checks the state is finite. Set
+# EQX_ON_ERROR=raise before importing formation_jax (and equinox) to debug.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -131,6 +131,17 @@ class PathError(ValueError):
     """Raised for a path that violates the thesis's assumptions."""
 
 
+@eqx.filter_jit
+def _sample(path, method, thetas):
+    return jax.vmap(getattr(path, method))(thetas)
+
+
+def sample(path: Path, method: str, thetas):
+    """path.<method>(theta) on a grid of thetas: one compiled evaluation (the config
+    edge's checks would otherwise dispatch dozens of small eager operations)."""
+    return _sample(path, method, jnp.asarray(thetas, dtype=float))
+
+
 def check_regular(path: Path, theta_range=None, n: int = 2001, tol: float = 1e-9, name: str = "path"):
     """Assumption 7 / (3.3): the tangent (x_d^theta, y_d^theta) must never vanish.
 
@@ -139,8 +150,8 @@ def check_regular(path: Path, theta_range=None, n: int = 2001, tol: float = 1e-9
     theta where it vanishes or is not finite.
     """
     lo, hi = theta_range if theta_range is not None else path.sample_range()
-    thetas = jnp.linspace(lo, hi, n)
-    norms = np.asarray(jax.vmap(path.speed_norm)(thetas))
+    thetas = np.linspace(float(lo), float(hi), n)
+    norms = np.asarray(sample(path, "speed_norm", thetas))
     bad = ~np.isfinite(norms) | (norms <= tol)
     if bad.any():
         th = float(thetas[int(np.argmax(bad))])

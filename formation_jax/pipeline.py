@@ -33,10 +33,17 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
 
     With check=True a failed solve raises SolveFailed naming the reason.
     """
-    traj = simulate(scenario.design, scenario.y0, scenario.ts, scenario.settings, progress=progress)
+    if progress:  # a progress bar is a host callback: the ordinary jit path
+        traj = simulate(scenario.design, scenario.y0, scenario.ts, scenario.settings, progress=True)
+        sig = None
+    else:  # solve + signals exported once per scenario structure and cached on disk (formation_jax.aot)
+        from .aot import solve_and_signals
+
+        traj, sig, _ = solve_and_signals(scenario.design, scenario.y0, scenario.ts, scenario.settings)
     if check and not bool(np.asarray(traj.success)):
         raise SolveFailed(f"{scenario.case}: {failure_reason(traj)}")
-    sig = signals(scenario.design, traj)
+    if sig is None:
+        sig = signals(scenario.design, traj)
     ds = to_dataset(scenario, traj, sig)
     m = scenario.module.metrics(scenario, ds)
     m.update(safety_metrics(scenario, traj))

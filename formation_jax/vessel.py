@@ -108,7 +108,7 @@ WATERFALL_MATRICES = {
 
 def waterfall() -> Vessel:
     """The "MS The Waterfall" model of Appendix B: M = M_R + M_A (B.2)."""
-    return Vessel(**{k: jnp.asarray(v) for k, v in WATERFALL_MATRICES.items()})
+    return Vessel(**{k: np.asarray(v) for k, v in WATERFALL_MATRICES.items()})
 
 
 PRESETS = {"waterfall": waterfall}
@@ -116,4 +116,4 @@ PRESETS = {"waterfall": waterfall}
 
 def stack(vessels: list[Vessel]) -> Vessel:
     """Stack r vessel models into one Vessel whose fields have a leading axis r."""
-    return Vessel(*[jnp.stack([getattr(v, f) for v in vessels]) for f in ("M", "D_L", "D_u", "D_v", "D_r")])
+    return Vessel(*[np.stack([np.asarray(getattr(v, f)) for v in vessels]) for f in ("M", "D_L", "D_u", "D_v", "D_r")])

@@ -109,12 +109,11 @@ def build_speed(sec: C.Section):
 def check_path_bounds(path, field):
     """Assumption 7: p_1 <= |p_d^theta| <= p_2 over the path's sample range (zero tangent is
     already rejected by config.build_path); also reject a non-finite curvature."""
-    import jax
-    import jax.numpy as jnp
+    from ..paths import sample
 
     lo, hi = path.sample_range()
-    th = jnp.linspace(lo, hi, 2001)
-    d2 = np.asarray(jax.vmap(path.d2)(th))
+    th = np.linspace(float(lo), float(hi), 2001)
+    d2 = np.asarray(sample(path, "d2", th))
     if not np.all(np.isfinite(d2)):
         k = int(np.argmax(~np.isfinite(d2).all(axis=1)))
         raise C.ConfigError(

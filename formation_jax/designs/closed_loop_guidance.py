@@ -56,6 +56,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .. import checks
 from ..closed_loop import Control
 from ..faults import NoFaults
 from ..kinematics import angle_error, rotation
@@ -81,6 +82,15 @@ class ClosedLoopGuidance(Design):
     Gamma: jnp.ndarray  # (r, 3, 3) Gamma_i = Gamma_i^T > 0                   (3.81)
     disturbance: jnp.ndarray = eqx.field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b (2.9), Earth frame
     faults: Any = eqx.field(kw_only=True, default_factory=NoFaults)
+
+    def __check_init__(self):
+        r = self.guidance.r
+        for name in ("K_d", "K_p", "Lambda", "Gamma"):
+            checks.shape("ClosedLoopGuidance", name, getattr(self, name), (r, 3, 3))
+        checks.shape("ClosedLoopGuidance", "vessels.M", self.vessels.M, (r, 3, 3))
+        checks.shape("ClosedLoopGuidance", "disturbance", self.disturbance, (3,))
+        checks.spd("ClosedLoopGuidance", "K_d", self.K_d)
+        checks.spd("ClosedLoopGuidance", "Gamma", self.Gamma)
 
     name: ClassVar[str] = "design2"
     # Sec. 3.3.8 measured (benchmarks/RESULTS.md): Tsit5 is cheaper than Kvaerno5 at rtol = atol = 1e-8.

@@ -30,6 +30,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+import numpy as np
+
+from .. import checks
 from ..activation import Exponential, One, QuadraticPotential
 from ..closed_loop import Control
 from ..faults import NoFaults
@@ -68,7 +71,17 @@ class GroupAgreement(Design):
 
     def __check_init__(self):
         if self.damping_frame not in ("body", "earth"):
-            raise ValueError(f"damping_frame must be 'body' or 'earth', got {self.damping_frame!r}")
+            raise ValueError(f"GroupAgreement.damping_frame = {self.damping_frame!r}; expected 'body' or 'earth'")
+        r, p = np.shape(self.B)
+        if not 0 <= self.leader < r:
+            raise ValueError(f"GroupAgreement.leader = {self.leader} (0-based); expected 0 to {r - 1}")
+        for name, shp in (("K_d", (r, 3, 3)), ("A", (3, 3)), ("P", (3, 3)), ("L1", (3 * p, 3 * p)), ("L2", (3, 3)),
+                          ("disturbance", (3,))):
+            checks.shape("GroupAgreement", name, getattr(self, name), shp)
+        checks.shape("GroupAgreement", "vessels.M", self.vessels.M, (r, 3, 3))
+        checks.spd("GroupAgreement", "K_d", self.K_d)
+        checks.hurwitz("GroupAgreement", "A", self.A)
+        checks.spd("GroupAgreement", "P", self.P)
 
     name: ClassVar[str] = "design1"
     default_solver: ClassVar[str] = "Tsit5"

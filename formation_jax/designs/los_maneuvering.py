@@ -63,6 +63,7 @@ import jax
 import jax.numpy as jnp
 
 from ..activation import Exponential
+from .. import checks
 from ..closed_loop import Control
 from ..faults import NoFaults
 from ..kinematics import angle_error, rotation, rotation2
@@ -131,6 +132,18 @@ class LosManeuvering(Design):
     disturbance: jnp.ndarray = eqx.field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
     faults: Any = eqx.field(kw_only=True, default_factory=NoFaults)
     relative_heading: bool = eqx.field(static=True, default=False)
+
+    def __check_init__(self):
+        r = self.A1.shape[0]
+        for name in ("A1", "P1", "K_d"):
+            checks.shape("LosManeuvering", name, getattr(self, name), (r, 3, 3))
+        checks.shape("LosManeuvering", "A_zeta", self.A_zeta, (3, 3))
+        checks.shape("LosManeuvering", "L", self.L, (3 * r, 3 * r))
+        checks.shape("LosManeuvering", "vessels.M", self.vessels.M, (r, 3, 3))
+        checks.hurwitz("LosManeuvering", "A1", self.A1)
+        checks.spd("LosManeuvering", "P1", self.P1)
+        checks.spd("LosManeuvering", "K_d", self.K_d)
+        checks.spd("LosManeuvering", "A_zeta", self.A_zeta)
 
     name: ClassVar[str] = "design3"
     default_solver: ClassVar[str] = "Kvaerno5"

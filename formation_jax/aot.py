@@ -1,0 +1,142 @@
+"""Ahead-of-time solves: the traced and lowered solve of a scenario, kept on disk.
+
+A single run's start-up is dominated by work that does not depend on the
+numbers of the scenario: tracing the closed loop through diffrax (the nested
+jvp/jacfwd of the designs), lowering it to StableHLO, and XLA's compilation.
+JAX's persistent compilation cache saves the last step only, and only for
+executables without host callbacks. This module saves the first two as well:
+
+    solve_and_signals(design, y0, ts, settings) -> (Trajectory, signals)
+
+exports (jax.export) the function "solve, then every diagnostic signal at the
+saved times" for the scenario's *structure* (the design's pytree structure and
+static fields, the shapes and dtypes of its leaves, the solver settings), and
+writes the serialized artifact to the cache folder. A later process with a
+scenario of the same structure -- any gains, initial state, fault times --
+deserializes it (milliseconds), and its XLA compilation is a hit in the
+persistent compilation cache. The numbers are inputs, never compiled in.
+
+The key also holds the versions of jax, jaxlib, diffrax, equinox, optimistix
+and lineax and a hash of formation_jax's own source files, so an artifact is
+never used by other code than the one that made it. Exporting needs a solve
+without host callbacks: formation_jax sets EQX_ON_ERROR=nan (see __init__),
+and a run with a progress bar (a callback) takes the ordinary jit path.
+The folder is `$FORMATION_JAX_CACHE/exported` (default
+~/.cache/formation_jax/jax/exported); delete it to start afresh.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from functools import lru_cache
+from importlib import metadata
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from .simulate import SolverSettings, Trajectory, solve
+
+_VERSIONED = ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "lineax")
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("FORMATION_JAX_CACHE", str(Path.home() / ".cache" / "formation_jax" / "jax")))
+
+
+@lru_cache(maxsize=1)
+def _code_identity() -> str:
+    """Versions of the numerical stack and a hash of this package's source."""
+    h = hashlib.sha256()
+    for name in _VERSIONED:
+        try:
+            h.update(f"{name}={metadata.version(name)};".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"{name}=?;".encode())
+    pkg = Path(__file__).resolve().parent
+    for f in sorted(pkg.rglob("*.py")):
+        h.update(str(f.relative_to(pkg)).encode())
+        h.update(f.read_bytes())
+    h.update(str(jax.config.jax_enable_x64).encode())
+    h.update(os.environ.get("EQX_ON_ERROR", "raise").encode())
+    return h.hexdigest()
+
+
+def _key(name: str, treedef, leaves, settings: SolverSettings) -> str:
+    h = hashlib.sha256(_code_identity().encode())
+    h.update(name.encode())
+    h.update(str(treedef).encode())
+    for x in leaves:
+        h.update(f"{x.shape}{x.dtype};".encode())
+    h.update(repr(settings).encode())
+    return h.hexdigest()[:32]
+
+
+def _solve_and_signals(design, y0, ts, settings):
+    traj = solve(design, y0, ts, settings)
+    sig = jax.vmap(design.evaluate)(traj.ts, traj.ys)
+    sig.pop("derivative", None)
+    stats = (traj.num_steps, traj.num_accepted_steps, traj.num_rejected_steps, traj.result_code, traj.success)
+    return {"ys": traj.ys, "stats": stats, "signals": sig}
+
+
+def _write_atomic(path: Path, data: bytes):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name, dir=path.parent)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
+    os.replace(tmp, path)
+
+
+def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = None):
+    """The jax.export.Exported of `fn(design, y0, ts, settings)` (which must return
+    dicts, tuples and arrays only) for this structure: from the cache folder if
+    present, else traced, exported and written there. Returns (exported, from_cache)."""
+    folder = (folder or cache_root()) / "exported"
+    key = _key(name, treedef, leaves, settings)
+    path = folder / f"{name}-{key}.bin"
+    if path.is_file():
+        try:
+            return jax.export.deserialize(bytearray(path.read_bytes())), True
+        except Exception:  # noqa: BLE001 - a damaged or foreign artifact is rebuilt, never trusted
+            path.unlink(missing_ok=True)
+
+    def flat(*xs):
+        d, y, t = eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static)
+        return fn(d, y, t, settings)
+
+    specs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
+    exp = jax.export.export(jax.jit(flat))(*specs)
+    _write_atomic(path, bytes(exp.serialize()))
+    return exp, False
+
+
+def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(), folder: Path | None = None):
+    """(Trajectory, signals dict, from_cache): `simulate.solve` and `simulate.signals`
+    in one exported, disk-cached computation (see the module docstring)."""
+    import time
+
+    ts = np.asarray(ts, dtype=float)
+    dyn, static = eqx.partition((design, y0, ts), eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dyn)
+    leaves = [jax.numpy.asarray(x) for x in leaves]
+    exp, hit = exported("run", _solve_and_signals, static, leaves, treedef, settings, folder)
+    start = time.perf_counter()
+    out = exp.call(*leaves)
+    jax.block_until_ready(out)
+    wall = time.perf_counter() - start
+    steps, accepted, rejected, code, ok = out["stats"]
+    traj = Trajectory(
+        ts=jax.numpy.asarray(ts),
+        ys=out["ys"],
+        num_steps=steps,
+        num_accepted_steps=accepted,
+        num_rejected_steps=rejected,
+        result_code=code,
+        success=ok,
+        wall_time=wall,
+    )
+    return traj, out["signals"], hit
