@@ -1,12 +1,16 @@
 """The `formation-jax` command.
 
-    formation-jax run CONFIG --out DIR      one case -> DIR/trajectory.nc, metrics.json, *.png
+    formation-jax run CONFIG --out DIR      one case -> DIR/trajectory.nc, metrics.json, config.toml, *.png
     formation-jax reproduce --out DIR       every thesis case in configs/ + DIR/summary.md
     formation-jax validate CONFIG...        check configs only
+    formation-jax show CONFIG               the merged, validated config with its defaults, as TOML
+    formation-jax plot RUN_DIR              redraw a run's figures from its trajectory.nc (no solve)
+    formation-jax compare RUN_A RUN_B ...   overlay runs and tabulate their metrics
     formation-jax stiffness CONFIG          eigenvalues of the closed-loop Jacobian along the run
 
-Exit codes: 0 success, 1 a solve failed, 2 bad input (one sentence, no traceback,
-nothing written).
+Every command that reads a config takes `--set key.path=value` (repeatable), checked
+like the file. Exit codes: 0 success, 1 a solve failed, 2 bad input (one sentence,
+no traceback, nothing written).
 """
 
 from __future__ import annotations
@@ -19,6 +23,11 @@ import time
 from pathlib import Path
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+SET_HELP = (
+    "override one config value, e.g. gains.potential.a=4000, 'initial.eta=[[0,0,0],[10,0,0],[20,0,0]]', "
+    "simulation.solver=Dopri5 or gains.K_d[0,0]=2e4 (the value is read as TOML, else as a string); repeatable"
+)
 
 
 def _enable_cache():
@@ -42,8 +51,17 @@ def cmd_validate(args):
     from .cases import load_scenario
 
     for c in args.configs:
-        sc = load_scenario(c)
+        sc = load_scenario(c, args.set)
         print(f"{c}: ok ({sc.design_name}, case {sc.case}, {len(sc.ts)} output times, solver {sc.settings.solver})")
+    return EXIT_OK
+
+
+def cmd_show(args):
+    from .cases import resolved_config
+    from .config import dump_toml, load_config
+
+    cfg, _ = load_config(args.config, args.set)
+    sys.stdout.write(dump_toml(resolved_config(cfg)))
     return EXIT_OK
 
 
@@ -51,14 +69,14 @@ def cmd_run(args):
     from .cases import load_scenario
     from .pipeline import run, write_outputs
 
-    sc = load_scenario(args.config)
+    sc = load_scenario(args.config, args.set)
     _enable_cache()
     print(f"{sc.case}: {sc.title} [{sc.design_name}, {sc.settings.solver}] t = {sc.ts[0]:g}..{sc.ts[-1]:g} s")
     res = run(sc, progress=not args.quiet)
     files = write_outputs(sc, res, args.out, plots=not args.no_plots)
     s = res.metrics["solver"]
     print(f"{sc.case}: {s['steps']} steps ({s['rejected_steps']} rejected), {s['wall_time_s']:.2f} s wall (incl. compile)")
-    print(f"wrote {args.out}/trajectory.nc, metrics.json" + (f" and {len(files)} figures" if files else ""))
+    print(f"wrote {args.out}/trajectory.nc, metrics.json, config.toml" + (f" and {len(files)} figures" if files else ""))
     return EXIT_OK
 
 
@@ -73,7 +91,7 @@ def cmd_reproduce(args):
         configs = [c for c in configs if any(o in c.stem for o in args.only)]
     if not configs:
         raise FileNotFoundError(f"no *.toml configs found in {cdir}")
-    scenarios = [(c, load_scenario(c)) for c in configs]  # validate all before running any
+    scenarios = [(c, load_scenario(c, args.set)) for c in configs]  # validate all before running any
     _enable_cache()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -83,8 +101,8 @@ def cmd_reproduce(args):
         print(f"[{sc.case}] {sc.title} ({c.name}, {sc.settings.solver}) ...", flush=True)
         res = run(sc, progress=not args.quiet, check=False)
         ok = bool(res.metrics["solver"]["success"])
-        write_outputs(sc, res, out / c.stem, plots=True)
-        entries.append((c.stem, sc, res.metrics))
+        files = write_outputs(sc, res, out / c.stem, plots=True)
+        entries.append((out / c.stem, sc, res.metrics, files))
         s = res.metrics["solver"]
         print(
             f"[{sc.case}] {'ok' if ok else 'SOLVE FAILED'}: {s['steps']} steps, {s['rejected_steps']} rejected, "
@@ -96,11 +114,30 @@ def cmd_reproduce(args):
     return EXIT_OK if all(e[2]["solver"]["success"] for e in entries) else EXIT_FAILED
 
 
+def cmd_plot(args):
+    from .run_folder import read_run, redraw_figures
+
+    files = redraw_figures(read_run(args.run_dir), only=args.only, out=args.out)
+    print(f"wrote {len(files)} figures: " + ", ".join(files))
+    return EXIT_OK
+
+
+def cmd_compare(args):
+    from .compare import write_comparison
+    from .run_folder import read_run
+
+    files = write_comparison([read_run(d) for d in args.runs], args.out)
+    md = next(f for f in files if f.endswith("compare.md"))
+    print(Path(md).read_text().split("\n![")[0].rstrip())
+    print(f"\nwrote {md} and {len(files) - 1} figures")
+    return EXIT_OK
+
+
 def cmd_stiffness(args):
     from .cases import load_scenario
     from .experiments.stiffness import format_report, stiffness_report
 
-    sc = load_scenario(args.config)
+    sc = load_scenario(args.config, args.set)
     _enable_cache()
     rep = stiffness_report(sc, n_times=args.samples)
     print(format_report(rep))
@@ -109,28 +146,66 @@ def cmd_stiffness(args):
     return EXIT_OK
 
 
+def add_set_argument(parser):
+    """The `--set key.path=value` option (repeatable) of every command that reads a config."""
+    parser.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", help=SET_HELP)
+
+
+def _sub(sub, name, help, example):
+    return sub.add_parser(
+        name, help=help, description=help[0].upper() + help[1:] + ".", epilog=f"example:\n  {example}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+
+
 def build_parser():
-    p = argparse.ArgumentParser(prog="formation-jax", description=__doc__.split("\n\n")[0])
-    sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="simulate one config")
+    p = argparse.ArgumentParser(
+        prog="formation-jax",
+        description=__doc__,
+        epilog="example:\n  formation-jax run configs/design1_case1.toml --set gains.potential.a=4000 --out runs/a4000\n\n"
+        "`formation-jax COMMAND --help` describes each command.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    r = _sub(sub, "run", "simulate one config", "formation-jax run configs/design1_case1.toml --set simulation.t_final=200 --out runs/d1c1")
     r.add_argument("config")
     r.add_argument("--out", required=True, help="output folder (replaced atomically)")
     r.add_argument("--no-plots", action="store_true")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_set_argument(r)
     r.set_defaults(fn=cmd_run)
-    rp = sub.add_parser("reproduce", help="run every thesis case into figures and a summary table")
+    rp = _sub(sub, "reproduce", "run every thesis case into figures and a summary report", "formation-jax reproduce --only design1 --out runs/thesis")
     rp.add_argument("--out", required=True)
     rp.add_argument("--configs", help="folder of configs (default: the repository's configs/)")
     rp.add_argument("--only", nargs="*", help="run only configs whose name contains one of these")
     rp.add_argument("--quiet", action="store_true")
+    add_set_argument(rp)
     rp.set_defaults(fn=cmd_reproduce)
-    v = sub.add_parser("validate", help="check configs without running them")
+    v = _sub(sub, "validate", "check configs without running them", "formation-jax validate configs/*.toml")
     v.add_argument("configs", nargs="+")
+    add_set_argument(v)
     v.set_defaults(fn=cmd_validate)
-    s = sub.add_parser("stiffness", help="closed-loop Jacobian eigenvalues along the trajectory")
+    sh = _sub(sub, "show", "print the merged, validated config with its defaults filled in, as TOML",
+              "formation-jax show configs/design1_case1.toml --set gains.potential.a=4000 > a4000.toml")
+    sh.add_argument("config")
+    add_set_argument(sh)
+    sh.set_defaults(fn=cmd_show)
+    pl = _sub(sub, "plot", "redraw a run folder's figures from its trajectory.nc (no solve)",
+              "formation-jax plot runs/d1c1 --only north_east")
+    pl.add_argument("run_dir", metavar="RUN_DIR")
+    pl.add_argument("--only", action="append", metavar="NAME", help="only this figure, e.g. north_east (repeatable)")
+    pl.add_argument("--out", help="write the figures here instead of into RUN_DIR")
+    pl.set_defaults(fn=cmd_plot)
+    c = _sub(sub, "compare", "overlay runs of one design (paths, error norms, speeds) and tabulate their metrics",
+             "formation-jax compare runs/thesis/design1_case1 runs/a4000 --out runs/cmp")
+    c.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    c.add_argument("--out", required=True, help="folder for compare.md and the figures (replaced atomically)")
+    c.set_defaults(fn=cmd_compare)
+    s = _sub(sub, "stiffness", "closed-loop Jacobian eigenvalues along the trajectory", "formation-jax stiffness configs/design3_case1.toml --samples 6")
     s.add_argument("config")
     s.add_argument("--samples", type=int, default=12)
     s.add_argument("--json", help="also write the report as JSON")
+    add_set_argument(s)
     s.set_defaults(fn=cmd_stiffness)
     return p
 

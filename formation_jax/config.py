@@ -12,14 +12,19 @@ Numbers may be written as TOML numbers or as strings with pi, e.g.
 from __future__ import annotations
 
 import ast
+import contextvars
+import copy
 import math
 import operator
+import re
 import tomllib
 from pathlib import Path as _FsPath
 
 import numpy as np
 
 _MISSING = object()
+# While `with_defaults` validates a config, Section.raw logs here every default it hands out.
+_DEFAULTS_LOG: contextvars.ContextVar = contextvars.ContextVar("formation_jax_defaults_log", default=None)
 
 
 class ConfigError(ValueError):
@@ -52,8 +57,6 @@ def parse_number(value, field: str) -> float:
     elif isinstance(value, str):
         text = value.strip().replace("π", "pi")
         # "7pi" -> "7*pi"
-        import re
-
         text = re.sub(r"(\d)\s*pi", r"\1*pi", text)
         try:
             x = _eval_expr(ast.parse(text, mode="eval").body)
@@ -141,6 +144,11 @@ class Section:
         if key not in self.data:
             if default is _MISSING:
                 raise ConfigError(f"{self.field(key)} is missing; it is required")
+            log = _DEFAULTS_LOG.get()
+            if log is not None and default is not None:
+                if isinstance(default, dict):
+                    default = copy.deepcopy(default)  # its own defaults get logged into the copy
+                log.append((self.data, key, default))
             return default
         return self.data[key]
 
@@ -233,13 +241,305 @@ def load_text(text: str, source: str = "<string>") -> dict:
         raise ConfigError(f"{source} is not valid TOML: {e}") from None
 
 
-def load_config(path) -> tuple[dict, str]:
-    """Read a TOML config; returns (parsed dict, text)."""
+def load_config(path, overrides=()) -> tuple[dict, str]:
+    """Read a TOML config, resolve its `extends` chain and apply `--set` overrides.
+
+    Returns (config dict, text): the text reproduces the dict. It is the file's own
+    text when the file extends nothing and there are no overrides; otherwise the
+    merged config written as TOML (`dump_toml`) under a comment naming its sources.
+    `overrides` are strings "key.path=value" (see `parse_override`)."""
     p = _FsPath(path)
+    cfg, chain, text = _resolve_extends(p, ())
+    overrides = list(overrides)
+    if overrides:
+        cfg = apply_overrides(cfg, overrides)
+    if len(chain) == 1 and not overrides:
+        return cfg, text
+    head = ["# written by formation-jax: " + " extended by ".join(str(c) for c in chain)]
+    head += [f"# --set {o}" for o in overrides]
+    return cfg, "\n".join(head) + "\n" + dump_toml(cfg)
+
+
+def _read_file(p: _FsPath) -> tuple[dict, str]:
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r} does not exist")
     text = p.read_text()
     return load_text(text, str(p)), text
+
+
+def _resolve_extends(p: _FsPath, seen: tuple) -> tuple[dict, list, str]:
+    """(merged dict, chain of files from the root parent to p, p's text)."""
+    key = p.resolve()
+    if key in seen:
+        names = [str(s) for s in seen[seen.index(key):]] + [str(key)]
+        raise ConfigError(f"extends forms a cycle ({' -> '.join(names)}); a config must not extend itself")
+    cfg, text = _read_file(p)
+    if "extends" not in cfg:
+        return cfg, [p], text
+    parent = cfg.pop("extends")
+    if not isinstance(parent, str) or not parent.strip():
+        raise ConfigError(f"{p}: extends = {parent!r} is not a file name; expected a path such as \"design1_case1.toml\"")
+    pp = _FsPath(parent).expanduser()
+    if not pp.is_absolute():
+        pp = p.parent / pp
+    if not pp.is_file():
+        raise ConfigError(f"{p}: extends = {parent!r} names no file ({pp} does not exist); the path is relative to {p.parent}")
+    base, chain, _ = _resolve_extends(pp, seen + (key,))
+    return merge_configs(base, cfg), chain + [p], text
+
+
+def merge_configs(parent: dict, child: dict) -> dict:
+    """The child's tables merged over the parent's, key by key and at every depth;
+    any other value (a number, a string, a list, an array of tables) of the child
+    replaces the parent's whole."""
+    out = copy.deepcopy(parent)
+    for k, v in child.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge_configs(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+# -------------------------------------------------------------- overrides
+_SEGMENT = re.compile(r"([A-Za-z0-9_-]+)((?:\[\s*\d+\s*(?:,\s*\d+\s*)*\])*)")
+
+
+def parse_config_path(text: str) -> tuple:
+    """A config path such as "gains.K_d[0,0]" or "formation.steps[0].time" as a tuple
+    of keys and 0-based indices: ("gains", "K_d", 0, 0); `[i, j]` is the same as `[i][j]`."""
+    parts = []
+    for seg in text.strip().split("."):
+        m = _SEGMENT.fullmatch(seg.strip())
+        if m is None:
+            raise ConfigError(
+                f"{text!r} is not a config path; expected keys joined by dots with optional [i] or [i, j] indices, "
+                "e.g. gains.potential.a or gains.K_d[0,0]"
+            )
+        parts.append(m.group(1))
+        parts += [int(i) for i in re.findall(r"\d+", m.group(2))]
+    return tuple(parts)
+
+
+def format_config_path(path: tuple) -> str:
+    """The inverse of parse_config_path: ("gains", "K_d", 0, 0) -> "gains.K_d[0,0]"."""
+    out, idx = "", []
+    for p in path:
+        if isinstance(p, int):
+            idx.append(str(p))
+            continue
+        if idx:
+            out += "[" + ",".join(idx) + "]"
+            idx = []
+        out += ("." if out else "") + p
+    return out + ("[" + ",".join(idx) + "]" if idx else "")
+
+
+def parse_value(text: str, where: str = "value"):
+    """The right-hand side of an override: a TOML value (number, string, list, inline
+    table, boolean), or else the text itself as a string (so Dopri5 or -7pi/30 need no quotes)."""
+    s = text.strip()
+    if not s:
+        raise ConfigError(f"{where} has no value after '='; write e.g. {where}=4000")
+    try:
+        parsed = tomllib.loads("v = " + s)
+        if set(parsed) == {"v"}:
+            return parsed["v"]
+    except tomllib.TOMLDecodeError as e:
+        if s[0] in "[{\"'":
+            raise ConfigError(f"{where} = {s} is not a valid TOML value ({e})") from None
+    if "\n" in s:
+        raise ConfigError(f"{where} = {s!r} spans several lines; expected one TOML value")
+    return s
+
+
+def parse_override(text: str) -> tuple[tuple, object]:
+    """ "gains.potential.a=4000" -> (("gains", "potential", "a"), 4000)."""
+    key, eq, value = text.partition("=")
+    if not eq or not key.strip():
+        raise ConfigError(f"--set {text!r} is not of the form key.path=value; e.g. --set gains.potential.a=4000")
+    path = parse_config_path(key)
+    if path[0] == "extends":
+        raise ConfigError("--set extends=... is not allowed; overrides apply after the extends chain is merged")
+    return path, parse_value(value, format_config_path(path))
+
+
+def _kind(v) -> str:
+    if isinstance(v, bool):
+        return "true/false"
+    if isinstance(v, (int, float)):
+        return "a number"
+    if isinstance(v, str):
+        return "a string"
+    if isinstance(v, list):
+        return "a list"
+    return "a table"
+
+
+def set_path(cfg: dict, path: tuple, value) -> dict:
+    """A copy of cfg with the value at `path` (from parse_config_path) replaced; missing
+    tables and keys are created (the validator then rejects keys it does not know).
+    [i, j] on a matrix written as its diagonal (a list of n numbers) addresses the full
+    n x n matrix, which is written out with zeros off the diagonal."""
+    return _set(copy.deepcopy(cfg), tuple(path), value, ())
+
+
+def _set(node, path, value, here):
+    if not path:
+        return copy.deepcopy(value)
+    k, rest = path[0], path[1:]
+    where = format_config_path(here)
+    if isinstance(k, str):
+        if node is None:
+            node = {}
+        if not isinstance(node, dict):
+            raise ConfigError(f"{where} is {_kind(node)}, not a table, so it has no key {k!r}")
+        child = node.get(k)
+        if child is None and rest and isinstance(rest[0], int):
+            raise ConfigError(f"{format_config_path(here + (k,))} is not in the config, so it has no element [{rest[0]}]")
+        node[k] = _set(child, rest, value, here + (k,))
+        return node
+    if not isinstance(node, list):
+        raise ConfigError(f"{where} is {_kind(node)}, not a list, so it has no element [{k}]")
+    if len(rest) == 1 and isinstance(rest[0], int) and node and not any(isinstance(x, (list, dict)) for x in node):
+        n = len(node)
+        node = [[node[a] if a == b else 0.0 for b in range(n)] for a in range(n)]
+    if not 0 <= k < len(node):
+        raise ConfigError(f"{where}[{k}] is out of range; {where} has {len(node)} entries (indices 0 to {len(node) - 1})")
+    node[k] = _set(node[k], rest, value, here + (k,))
+    return node
+
+
+def apply_overrides(cfg: dict, overrides) -> dict:
+    """A copy of cfg with every "key.path=value" override applied in order."""
+    for text in overrides:
+        path, value = parse_override(text)
+        cfg = set_path(cfg, path, value)
+    return cfg
+
+
+# ------------------------------------------------------------- defaults
+def with_defaults(cfg: dict, build) -> dict:
+    """A copy of cfg with every default that `build` (a validator such as
+    cases.build_scenario) used written in; `build(copy)` must succeed."""
+    out = copy.deepcopy(cfg)
+    log = []
+    token = _DEFAULTS_LOG.set(log)
+    try:
+        build(out)
+    finally:
+        _DEFAULTS_LOG.reset(token)
+    reachable = _table_ids(out)
+    for data, key, value in log:
+        if id(data) not in reachable or key in data or (isinstance(value, list) and not value):
+            continue  # a table the builder made itself, or an empty list of optional tables
+        data[key] = value
+        reachable |= _table_ids(value)
+    return _plain(out)
+
+
+def _table_ids(v) -> set:
+    if isinstance(v, dict):
+        return {id(v)}.union(*(_table_ids(x) for x in v.values()))
+    if isinstance(v, list):
+        return set().union(*(_table_ids(x) for x in v))
+    return set()
+
+
+def _plain(v):
+    """Python/TOML types for a config value (NumPy arrays and scalars converted)."""
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _plain(v.tolist())
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    return v
+
+
+# ------------------------------------------------------------ TOML writer
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+
+
+def _toml_str(s: str) -> str:
+    out = []
+    for ch in s:
+        if ch in _ESCAPES:
+            out.append(_ESCAPES[ch])
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
+def _toml_key(k: str) -> str:
+    return k if _BARE_KEY.fullmatch(k) else _toml_str(k)
+
+
+def toml_value(v) -> str:
+    """One config value as TOML (a number, string, array or inline table)."""
+    v = _plain(v)
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return _toml_str(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {toml_value(x)}" for k, x in v.items()) + " }" if v else "{}"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def _is_array_of_tables(v) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+def dump_toml(cfg: dict) -> str:
+    """A config dict as TOML text that tomllib reads back to the same dict: top-level
+    tables as [table] sections, arrays of tables at the top two levels as [[a.b]],
+    anything deeper as inline tables and arrays."""
+    lines = []
+
+    def header(path, array=False):
+        name = ".".join(_toml_key(p) for p in path)
+        lines.extend(["", f"[[{name}]]" if array else f"[{name}]"])
+
+    def body(d, path, level):  # level 0: root, 1: a [table], 2: an [[array]] element
+        nested = []
+        for k, v in d.items():
+            if level == 0 and isinstance(v, dict):
+                nested.append((k, v, False))
+            elif level < 2 and _is_array_of_tables(v):
+                nested.append((k, v, True))
+            else:
+                lines.append(f"{_toml_key(k)} = {toml_value(v)}")
+        for k, v, is_array in nested:
+            if is_array:
+                for item in v:
+                    header(path + (k,), array=True)
+                    body(item, path + (k,), 2)
+            else:
+                header(path + (k,))
+                body(v, path + (k,), 1)
+
+    body(_plain(cfg), (), 0)
+    return "\n".join(lines).lstrip("\n") + "\n"
 
 
 # ------------------------------------------------------- common builders

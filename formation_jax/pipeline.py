@@ -45,19 +45,31 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
 
 
 def write_outputs(scenario, result: RunResult, outdir, plots: bool = True) -> list[str]:
-    """Write trajectory.nc, metrics.json, config.toml and figures into `outdir`, atomically:
-    everything goes to a temporary folder beside it that is renamed at the end."""
+    """Write trajectory.nc, metrics.json, config.toml (the config that made the run) and
+    figures into `outdir`, atomically (see write_folder)."""
+    files = []
+
+    def fill(tmp):
+        write_netcdf(result.dataset, tmp / "trajectory.nc")
+        (tmp / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+        (tmp / "config.toml").write_text(scenario.config_text)
+        if plots:
+            files.extend(scenario.module.figures(scenario, result.dataset, tmp))
+
+    outdir = write_folder(outdir, fill)
+    return [str(outdir / Path(f).name) for f in files]
+
+
+def write_folder(outdir, fill) -> Path:
+    """Make the folder `outdir` atomically: `fill(tmp)` writes everything into a temporary
+    folder beside it, which is renamed to `outdir` at the end (replacing an old one).
+    If `fill` raises, nothing is left on disk."""
     outdir = Path(outdir)
     parent = outdir.parent if str(outdir.parent) else Path(".")
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=parent))
     try:
-        write_netcdf(result.dataset, tmp / "trajectory.nc")
-        (tmp / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
-        (tmp / "config.toml").write_text(scenario.config_text)
-        files = []
-        if plots:
-            files = scenario.module.figures(scenario, result.dataset, tmp)
+        fill(tmp)
         if outdir.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old-", dir=parent))
             os.rename(outdir, old / "x")
@@ -68,4 +80,4 @@ def write_outputs(scenario, result: RunResult, outdir, plots: bool = True) -> li
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return [str(outdir / Path(f).name) for f in files]
+    return outdir

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import ConfigError, Section, load_config, load_text
+from ..config import ConfigError, Section, load_config, load_text, with_defaults
 
 DESIGNS = {
     "design1": "formation_jax.cases.design1",
@@ -73,10 +73,17 @@ def as_arrays(tree):
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x) if isinstance(x, (int, float, np.ndarray)) and not isinstance(x, bool) else x, tree)
 
 
-def load_scenario(path) -> Scenario:
-    """Read, validate and build the Scenario of a TOML config file."""
-    cfg, text = load_config(path)
+def load_scenario(path, overrides=()) -> Scenario:
+    """Read a TOML config file (its `extends` chain resolved, the "key.path=value"
+    overrides applied), validate it and build its Scenario."""
+    cfg, text = load_config(path, overrides)
     return build_scenario(cfg, text)
+
+
+def resolved_config(cfg: dict) -> dict:
+    """The validated config with every default its design's builder used written in
+    (what `formation-jax show` prints); raises ConfigError like build_scenario."""
+    return with_defaults(cfg, build_scenario)
 
 
 def scenario_from_text(text: str) -> Scenario:

@@ -205,6 +205,13 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
 
 
 # ------------------------------------------------------------------ figures
+def error_norms(ds) -> dict:
+    """The error norms its errors figure shows (label -> (T,) array); `formation-jax compare` overlays them."""
+    from ..plotting import sync_path_norms
+
+    return sync_path_norms(ds)
+
+
 def figures(sc: Scenario, ds, outdir) -> list[str]:
     import matplotlib.pyplot as plt
 

@@ -232,6 +232,11 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
 
 
 # ------------------------------------------------------------------ figures
+def error_norms(ds) -> dict:
+    """The error norms its errors figure shows (label -> (T,) array); `formation-jax compare` overlays them."""
+    return {"|z_1|_inf": np.max(np.abs(ds.z1.values), axis=(1, 2)), "|zeta_3 - psi_los|": ds.zeta3_tilde.values}
+
+
 def figures(sc: Scenario, ds, outdir) -> list[str]:
     import matplotlib.pyplot as plt
 
@@ -257,8 +262,7 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
     files.append(P.save(fig, outdir / "north_east.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
-    P.log_series(ax, t, {"|z_1|_inf": np.max(np.abs(ds.z1.values), axis=(1, 2)),
-                         "|zeta_3 - psi_los|": ds.zeta3_tilde.values},
+    P.log_series(ax, t, error_norms(ds),
                  title=f"{sc.case}: formation and LOS heading errors (Figs. 3.20, 3.26)")
     files.append(P.save(fig, outdir / "errors.png"))
 
