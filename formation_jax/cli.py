@@ -162,8 +162,8 @@ def build_parser():
     p = argparse.ArgumentParser(
         prog="formation-jax",
         description=__doc__,
-        epilog="example:\n  formation-jax run configs/design1_case1.toml --set gains.potential.a=4000 --out runs/a4000\n\n"
-        "`formation-jax COMMAND --help` describes each command.",
+        epilog="`formation-jax COMMAND --help` describes each command.\n\n"
+        "example:\n  formation-jax run configs/design1_case1.toml --set gains.potential.a=4000 --out runs/a4000",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")

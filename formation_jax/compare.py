@@ -59,7 +59,8 @@ def _union_keys(dicts):
 
 
 def config_differences(configs: list[dict]) -> list[list[str]]:
-    """Rows (config path, value in each config) where the configs differ ("" = not set)."""
+    """Rows (config path, value in each config) where the configs differ ("" = not set).
+    Given configs with their defaults filled in, a default and the same value written out agree."""
     flat = [_flatten(c) for c in configs]
     rows = []
     for k in _union_keys(flat):

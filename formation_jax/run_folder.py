@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cases import Scenario, build_scenario
+from .cases import Scenario, build_scenario, resolved_config
 from .config import ConfigError, load_config
 from .results import read_netcdf
 
@@ -22,7 +22,7 @@ from .results import read_netcdf
 class RunFolder:
     path: Path
     scenario: Scenario
-    config: dict  # the parsed config.toml
+    config: dict  # its config.toml with the defaults filled in (what `show` prints)
     dataset: object  # xarray.Dataset
     metrics: dict
 
@@ -45,7 +45,7 @@ def read_run(path) -> RunFolder:
         )
     mfile = p / "metrics.json"
     metrics = json.loads(mfile.read_text()) if mfile.is_file() else json.loads(ds.attrs.get("metrics", "{}"))
-    return RunFolder(p, sc, cfg, ds, metrics)
+    return RunFolder(p, sc, resolved_config(cfg), ds, metrics)
 
 
 def redraw_figures(run: RunFolder, only=None, out=None) -> list[str]:

@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -128,3 +129,20 @@ def test_stiffness_command(tmp_path, capsys):
     assert len(rep["times"]) == 2
     assert len(rep["eigenvalues_real"][0]) == 3 * 3 * 2 + 1  # eta, nu of 3 vessels and theta
     assert max(rep["max_rate"]) < 2.0
+
+
+COMMANDS = ["run", "reproduce", "validate", "show", "plot", "compare", "stiffness"]
+
+
+@pytest.mark.parametrize("command", [None] + COMMANDS)
+def test_help_ends_with_an_example(command, capsys):
+    """`formation-jax --help` and every subcommand's help end with an example of that command."""
+    with pytest.raises(SystemExit) as e:
+        main(["--help"] if command is None else [command, "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    if command is None:
+        assert all(re.search(rf"\n    {c}\b", out) for c in COMMANDS)  # the overview lists every command
+    lines = out.rstrip().splitlines()
+    assert lines[-2] == "example:"
+    assert lines[-1].startswith(f"  formation-jax {command or 'run'} ")

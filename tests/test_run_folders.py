@@ -99,7 +99,7 @@ def test_compare_two_runs_of_one_design(runs, tmp_path, capsys):
     md = (out / "compare.md").read_text()
     # the only config difference is the override
     diff = md.split("## Where the configs differ")[1].split("## Metrics")[0]
-    assert re.findall(r"^\| gains\.\S+ .*$", diff, re.M) == ["| gains.potential.a | 3000 | 6000 |"]
+    assert re.findall(r"^\| (?!config path|---).*$", diff, re.M) == ["| gains.potential.a | 3000 | 6000 |"]
     ma = json.loads((runs / "repro" / "d1" / "metrics.json").read_text())
     mb = json.loads((runs / "a6000" / "metrics.json").read_text())
     assert f"| z_inf_final | {ma['z_inf_final']:.4g} | {mb['z_inf_final']:.4g} |" in md
@@ -134,3 +134,18 @@ def test_summary_shows_each_cases_figures_and_links_its_folder(runs):
     assert section.index("| z_inf_final (<= 1e-05) |") < section.index("![")
     links = re.findall(r"\]\(([^)!]+)\)", md)
     assert links and all((root / link).exists() for link in links)
+
+
+def test_config_differences_compare_effective_values():
+    """Defaults are filled in first: writing out a default is no difference; a changed gain is."""
+    from formation_jax.cases import resolved_config
+    from formation_jax.compare import config_differences
+
+    def cfg(*sets):
+        return resolved_config(load_config(CONFIGS / "design1_case1.toml", sets)[0])
+
+    assert config_differences([cfg(), cfg("simulation.max_steps=200000", "path.center=[0.0, 0.0]")]) == []
+    assert config_differences([cfg(), cfg("gains.potential.a=6000"), cfg("speed.U_d=4")]) == [
+        ["speed.U_d", "3.0", "3.0", "4"],  # in the order of the config
+        ["gains.potential.a", "3000", "6000", "3000"],
+    ]

@@ -4,6 +4,7 @@ Each module `cases.designN` provides
     build(cfg: Section, text: str) -> Scenario      # every check of its user input
     metrics(scenario, ds) -> dict                   # documented scalar metrics
     figures(scenario, ds, outdir) -> list[path]     # PNG figures like the thesis's
+    error_norms(ds) -> dict[label, (T,) array]      # its errors figure's norms (compare overlays them)
     summary_rows(scenario, metrics) -> list[row]    # (quantity, thesis, measured, ok)
 and `load_scenario` picks the module from the config's top-level `design` key.
 """
