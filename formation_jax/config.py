@@ -280,10 +280,12 @@ def _resolve_extends(p: _FsPath, seen: tuple) -> tuple[dict, list, str]:
     if not isinstance(parent, str) or not parent.strip():
         raise ConfigError(f"{p}: extends = {parent!r} is not a file name; expected a path such as \"design1_case1.toml\"")
     pp = _FsPath(parent).expanduser()
-    if not pp.is_absolute():
+    relative = not pp.is_absolute()
+    if relative:
         pp = p.parent / pp
     if not pp.is_file():
-        raise ConfigError(f"{p}: extends = {parent!r} names no file ({pp} does not exist); the path is relative to {p.parent}")
+        where = f"; a relative path is taken from the folder of {p.name}" if relative else ""
+        raise ConfigError(f"{p}: extends = {parent!r} names no file ({pp} does not exist){where}")
     base, chain, _ = _resolve_extends(pp, seen + (key,))
     return merge_configs(base, cfg), chain + [p], text
 
