@@ -4,6 +4,7 @@ Each module `cases.designN` provides
     build(cfg: Section, text: str) -> Scenario      # every check of its user input
     metrics(scenario, ds) -> dict                   # documented scalar metrics
     figures(scenario, ds, outdir) -> list[path]     # PNG figures like the thesis's
+    error_norms(ds) -> dict[label, (T,) array]      # its errors figure's norms (compare overlays them)
     summary_rows(scenario, metrics) -> list[row]    # (quantity, thesis, measured, ok)
 and `load_scenario` picks the module from the config's top-level `design` key.
 """
@@ -16,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import ConfigError, Section, load_config, load_text
+from ..config import ConfigError, Section, load_config, load_text, with_defaults
 
 DESIGNS = {
     "design1": "formation_jax.cases.design1",
@@ -73,10 +74,17 @@ def as_arrays(tree):
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x) if isinstance(x, (int, float, np.ndarray)) and not isinstance(x, bool) else x, tree)
 
 
-def load_scenario(path) -> Scenario:
-    """Read, validate and build the Scenario of a TOML config file."""
-    cfg, text = load_config(path)
+def load_scenario(path, overrides=()) -> Scenario:
+    """Read a TOML config file (its `extends` chain resolved, the "key.path=value"
+    overrides applied), validate it and build its Scenario."""
+    cfg, text = load_config(path, overrides)
     return build_scenario(cfg, text)
+
+
+def resolved_config(cfg: dict) -> dict:
+    """The validated config with every default its design's builder used written in
+    (what `formation-jax show` prints); raises ConfigError like build_scenario."""
+    return with_defaults(cfg, build_scenario)
 
 
 def scenario_from_text(text: str) -> Scenario:
