@@ -30,6 +30,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+from dataclasses import dataclass
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
@@ -38,6 +39,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from .closed_loop import Observation
 from .simulate import SolverSettings, Trajectory, solve
 
 _VERSIONED = ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "lineax")
@@ -79,8 +81,24 @@ def _solve_and_signals(design, y0, ts, settings):
     traj = solve(design, y0, ts, settings)
     sig = jax.vmap(design.evaluate)(traj.ts, traj.ys)
     sig.pop("derivative", None)
+    obs = jax.vmap(design.observe)(traj.ts, traj.ys)
     stats = (traj.num_steps, traj.num_accepted_steps, traj.num_rejected_steps, traj.result_code, traj.success)
-    return {"ys": traj.ys, "stats": stats, "signals": sig}
+    # plain dicts and tuples only: the exported function's output tree must serialize
+    return {"ys": traj.ys, "stats": stats, "signals": sig, "observations": _fields(obs)}
+
+
+def _fields(module) -> dict:
+    return {f: getattr(module, f) for f in module.__dataclass_fields__}
+
+
+@dataclass
+class Solved:
+    """A solve with its diagnostic signals and closed_loop.Observation series."""
+
+    trajectory: Trajectory
+    signals: dict
+    observations: Observation
+    from_cache: bool
 
 
 def _write_atomic(path: Path, data: bytes):
@@ -114,9 +132,9 @@ def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = 
     return exp, False
 
 
-def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(), folder: Path | None = None):
-    """(Trajectory, signals dict, from_cache): `simulate.solve` and `simulate.signals`
-    in one exported, disk-cached computation (see the module docstring)."""
+def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(), folder: Path | None = None) -> Solved:
+    """`simulate.solve`, `simulate.signals` and `simulate.observations` in one exported,
+    disk-cached computation (see the module docstring)."""
     import time
 
     ts = np.asarray(ts, dtype=float)
@@ -139,4 +157,4 @@ def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(
         success=ok,
         wall_time=wall,
     )
-    return traj, out["signals"], hit
+    return Solved(traj, out["signals"], Observation(**out["observations"]), hit)

@@ -30,12 +30,19 @@ SET_HELP = (
 )
 
 
+PROGRESS_HELP = (
+    "draw a progress bar during each solve; the bar is a host callback, so such a solve is traced "
+    "and compiled afresh instead of coming from the exported-solve cache (formation_jax.aot)"
+)
+
+
 def _enable_cache():
     import jax
 
     cache = os.environ.get("FORMATION_JAX_CACHE", str(Path.home() / ".cache" / "formation_jax" / "jax"))
     jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # every executable, however small: the config edge's few small computations too
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def default_configs_dir() -> Path:
@@ -65,18 +72,23 @@ def cmd_show(args):
     return EXIT_OK
 
 
+def _say(args):
+    """print, or nothing with --quiet."""
+    return (lambda *a, **k: None) if getattr(args, "quiet", False) else print
+
+
 def cmd_run(args):
     from .cases import load_scenario
     from .pipeline import run, write_outputs
 
     sc = load_scenario(args.config, args.set)
-    _enable_cache()
-    print(f"{sc.case}: {sc.title} [{sc.design_name}, {sc.settings.solver}] t = {sc.ts[0]:g}..{sc.ts[-1]:g} s")
-    res = run(sc, progress=not args.quiet)
+    say = _say(args)
+    say(f"{sc.case}: {sc.title} [{sc.design_name}, {sc.settings.solver}] t = {sc.ts[0]:g}..{sc.ts[-1]:g} s")
+    res = run(sc, progress=args.progress)
     files = write_outputs(sc, res, args.out, plots=not args.no_plots)
     s = res.metrics["solver"]
-    print(f"{sc.case}: {s['steps']} steps ({s['rejected_steps']} rejected), {s['wall_time_s']:.2f} s wall (incl. compile)")
-    print(f"wrote {args.out}/trajectory.nc, metrics.json, config.toml" + (f" and {len(files)} figures" if files else ""))
+    say(f"{sc.case}: {s['steps']} steps ({s['rejected_steps']} rejected), {s['wall_time_s']:.2f} s wall (incl. compile)")
+    say(f"wrote {args.out}/trajectory.nc, metrics.json, config.toml" + (f" and {len(files)} figures" if files else ""))
     return EXIT_OK
 
 
@@ -92,14 +104,13 @@ def cmd_reproduce(args):
     if not configs:
         raise FileNotFoundError(f"no *.toml configs found in {cdir}")
     scenarios = [(c, load_scenario(c, args.set)) for c in configs]  # validate all before running any
-    _enable_cache()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     entries = []
     for c, sc in scenarios:
         t0 = time.perf_counter()
         print(f"[{sc.case}] {sc.title} ({c.name}, {sc.settings.solver}) ...", flush=True)
-        res = run(sc, progress=not args.quiet, check=False)
+        res = run(sc, progress=args.progress, check=False)
         ok = bool(res.metrics["solver"]["success"])
         files = write_outputs(sc, res, out / c.stem, plots=True)
         entries.append((out / c.stem, sc, res.metrics, files))
@@ -138,7 +149,6 @@ def cmd_stiffness(args):
     from .experiments.stiffness import format_report, stiffness_report
 
     sc = load_scenario(args.config, args.set)
-    _enable_cache()
     rep = stiffness_report(sc, n_times=args.samples)
     print(format_report(rep))
     if args.json:
@@ -171,14 +181,16 @@ def build_parser():
     r.add_argument("config")
     r.add_argument("--out", required=True, help="output folder (replaced atomically)")
     r.add_argument("--no-plots", action="store_true")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--quiet", action="store_true", help="print less")
+    r.add_argument("--progress", action="store_true", help=PROGRESS_HELP)
     add_set_argument(r)
     r.set_defaults(fn=cmd_run)
     rp = _sub(sub, "reproduce", "run every thesis case into figures and a summary report", "formation-jax reproduce --only design1 --out runs/thesis")
     rp.add_argument("--out", required=True)
     rp.add_argument("--configs", help="folder of configs (default: the repository's configs/)")
     rp.add_argument("--only", nargs="*", help="run only configs whose name contains one of these")
-    rp.add_argument("--quiet", action="store_true")
+    rp.add_argument("--quiet", action="store_true", help="print less")
+    rp.add_argument("--progress", action="store_true", help=PROGRESS_HELP)
     add_set_argument(rp)
     rp.set_defaults(fn=cmd_reproduce)
     v = _sub(sub, "validate", "check configs without running them", "formation-jax validate configs/*.toml")
@@ -215,6 +227,7 @@ def main(argv=None):
     from .pipeline import SolveFailed
 
     args = build_parser().parse_args(argv)
+    _enable_cache()
     try:
         return args.fn(args)
     except ConfigError as e:

@@ -35,28 +35,30 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
     """
     if progress:  # a progress bar is a host callback: the ordinary jit path
         traj = simulate(scenario.design, scenario.y0, scenario.ts, scenario.settings, progress=True)
-        sig = None
-    else:  # solve + signals exported once per scenario structure and cached on disk (formation_jax.aot)
+        sig = obs = None
+    else:  # solve, signals and observations exported once per scenario structure, cached on disk (aot.py)
         from .aot import solve_and_signals
 
-        traj, sig, _ = solve_and_signals(scenario.design, scenario.y0, scenario.ts, scenario.settings)
+        solved = solve_and_signals(scenario.design, scenario.y0, scenario.ts, scenario.settings)
+        traj, sig, obs = solved.trajectory, solved.signals, solved.observations
     if check and not bool(np.asarray(traj.success)):
         raise SolveFailed(f"{scenario.case}: {failure_reason(traj)}")
     if sig is None:
         sig = signals(scenario.design, traj)
+        obs = observations(scenario.design, traj)
     ds = to_dataset(scenario, traj, sig)
     m = scenario.module.metrics(scenario, ds)
-    m.update(safety_metrics(scenario, traj))
+    m.update(safety_metrics(scenario, traj.ts, obs))
     m["solver"] = solver_stats(traj, scenario.settings)
     ds.attrs["metrics"] = json.dumps(m)
     return RunResult(ds, m, traj)
 
 
-def safety_metrics(scenario, traj) -> dict:
-    """metrics.SafetySummary of a single run, by the same code a batch runs inside its solve."""
-    obs = observations(scenario.design, traj)
+def safety_metrics(scenario, ts, obs) -> dict:
+    """metrics.SafetySummary of a single run from its Observation series, by the same
+    code (metrics.summarize) a batch runs inside its solve."""
     opts = scenario.options
-    s = summarize(traj.ts, obs, scenario.design.faults, opts.get("safety_distance", 10.0), opts["coordination_threshold"])
+    s = summarize(ts, obs, scenario.design.faults, opts.get("safety_distance", 10.0), opts["coordination_threshold"])
     return s.as_dict()
 
 

@@ -19,9 +19,10 @@ from pathlib import Path
 from formation_jax.cases import scenario_from_text
 from formation_jax import aot
 text = Path(sys.argv[1]).read_text().replace("t_final = 1000.0", "t_final = 20.0")
-text = text.replace("theta = 4200.0", "theta = " + sys.argv[2])
+text = text.replace("a = 3000,", "a = " + sys.argv[2] + ",")
 sc = scenario_from_text(text)
-traj, sig, hit = aot.solve_and_signals(sc.design, sc.y0, sc.ts, sc.settings)
+solved = aot.solve_and_signals(sc.design, sc.y0, sc.ts, sc.settings)
+traj, sig, hit = solved.trajectory, solved.signals, solved.from_cache
 print(json.dumps({"hit": hit, "eta": traj.ys["eta"][-1].tolist(), "z": sig["z"][-1].tolist(),
                   "steps": int(traj.num_steps), "files": sorted(p.name for p in (aot.cache_root() / "exported").iterdir())}))
 """
@@ -37,9 +38,9 @@ def _run(cache, theta):
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     cache = tmp_path_factory.mktemp("cache")
-    first = _run(cache, "4200.0")
-    second = _run(cache, "4200.0")
-    other_number = _run(cache, "4100.0")
+    first = _run(cache, "3000")
+    second = _run(cache, "3000")
+    other_number = _run(cache, "9000")
     return first, second, other_number
 
 
@@ -51,7 +52,7 @@ def test_second_process_reuses_the_exported_solve(runs):
 
 
 def test_numbers_are_inputs_not_compiled_in(runs):
-    """Another theta0 reuses the same artifact (same structure) and gives another result."""
+    """Another potential gain a reuses the same artifact (same structure) and gives another result."""
     first, _, other = runs
     assert other["hit"] is True and other["files"] == first["files"]
     assert np.abs(np.asarray(other["eta"]) - np.asarray(first["eta"])).max() > 1.0
@@ -61,12 +62,15 @@ def test_solution_equals_the_jit_path():
     """The exported solve + signals equal simulate.solve + simulate.signals."""
     from formation_jax import aot
     from formation_jax.cases import scenario_from_text
-    from formation_jax.simulate import signals, simulate
+    from formation_jax.simulate import observations, signals, simulate
 
     text = (ROOT / "configs" / "design1_case1.toml").read_text().replace("t_final = 1000.0", "t_final = 20.0")
     sc = scenario_from_text(text)
-    traj, sig, _ = aot.solve_and_signals(sc.design, sc.y0, sc.ts, sc.settings)
+    solved = aot.solve_and_signals(sc.design, sc.y0, sc.ts, sc.settings)
+    traj, sig = solved.trajectory, solved.signals
     ref = simulate(sc.design, sc.y0, sc.ts, sc.settings)
     np.testing.assert_array_equal(np.asarray(traj.ys["eta"]), np.asarray(ref.ys["eta"]))
     np.testing.assert_array_equal(np.asarray(sig["q"]), np.asarray(signals(sc.design, ref)["q"]))
     assert int(traj.num_steps) == int(ref.num_steps)
+    obs = observations(sc.design, ref)
+    np.testing.assert_array_equal(np.asarray(solved.observations.min_distance), np.asarray(obs.min_distance))
