@@ -112,8 +112,9 @@ def path_xy(path, theta, n=800):
     return np.asarray(jax.vmap(path.position)(np.linspace(lo, hi, n)))
 
 
-def sync_path_errors(ds, outfile, title):
-    """|z|_inf and |q|_inf on a log scale (Figs. 3.7a, 3.9a, 3.14)."""
+def sync_path_errors(ds, outfile, title, bounds=None, events=()):
+    """|z|_inf and |q|_inf on a log scale (Figs. 3.7a, 3.9a, 3.14, 4.2a, 4.5, 4.14, 4.17),
+    with the thesis's bounds (label -> (value, t_from)) and fault times (`events`)."""
     fig, ax = plt.subplots(figsize=(8, 4))
     log_series(
         ax,
@@ -121,7 +122,86 @@ def sync_path_errors(ds, outfile, title):
         {"|z|_inf": np.max(np.abs(ds.z.values), axis=(1, 2)), "|q|_inf": np.max(np.abs(ds.q.values), axis=1)},
         title=title,
     )
+    bound_lines(ax, bounds, ds.time.values[-1])
+    event_lines(ax, events)
     return save(fig, outfile)
+
+
+def bound_lines(ax, bounds, t_end):
+    """Horizontal dashed lines of the thesis's bounds: label -> (value, from time)."""
+    for k, (label, (value, t0)) in enumerate((bounds or {}).items()):
+        ax.plot([t0, t_end], [value, value], ls="--", lw=1.0, color=f"C{k}", label=f"{label} (thesis)")
+    if bounds:
+        ax.legend(fontsize=8)
+
+
+def event_lines(ax, events):
+    """Vertical dotted lines at fault times: events = [(time, label), ...]."""
+    for t, label in events:
+        ax.axvline(t, color="k", ls=":", lw=0.8)
+        ax.annotate(label, (t, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -10),
+                    textcoords="offset points", fontsize=7)
+
+
+def mark_failures(ax, eta, t, failures):
+    """On a north-east plot, a cross where each failed vessel was at its failure time:
+    failures = [(vessel index, time, label), ...]."""
+    for i, tf, label in failures:
+        k = int(np.argmin(np.abs(np.asarray(t) - tf)))
+        ax.plot(eta[k, i, 1], eta[k, i, 0], "kx", ms=10, mew=2)
+        ax.annotate(label, (eta[k, i, 1], eta[k, i, 0]), xytext=(6, 6), textcoords="offset points", fontsize=8)
+
+
+def fault_annotations(faults):
+    """(failures for mark_failures, events for event_lines, {vessel index: u_max}) of a fault chain."""
+    from .metrics import fault_events
+
+    ev = fault_events(faults)
+    failures, events, limits = [], [], {}
+    for vs, start, _ in ev["blackout"]:
+        for i in vs:
+            failures.append((i, start, f"vessel {i + 1} blackout, {start:g} s"))
+        events.append((start, "blackout"))
+    for vs, start, f in ev["surge_limit"]:
+        for i in vs:
+            limits[i] = float(np.asarray(f.u_max))
+        if start > 0:
+            events.append((start, "surge limit"))
+    for vs, start, _ in ev["estimator_freeze"]:
+        events.append((start, "estimator off"))
+    return failures, events, limits
+
+
+def surge_limits(fig, limits, t):
+    """Dashed u_max line of each surge-limited vessel on the surge panel of `speeds`."""
+    ax = fig.axes[0]
+    for i, u_max in limits.items():
+        ax.plot([t[0], t[-1]], [u_max, u_max], ls="--", color=color(i), lw=1.0, label=f"u_max, vessel {i + 1}")
+    if limits:
+        ax.legend(fontsize=8)
+    return fig
+
+
+def finite_part(ds):
+    """The leading output times at which the state is finite (all of them for a successful solve)."""
+    from .metrics import finite_length
+
+    n = finite_length(ds)
+    return ds if n == ds.time.size else ds.isel(time=slice(0, max(n, 1)))
+
+
+def after_bounds(sc, names):
+    """{label: (bound, t_after)} for the thesis's '<name>_max_after' criteria of a case
+    (sc.thesis), for bound_lines; names: metric stem -> plot label."""
+    from .metrics import evaluation_start
+
+    t0 = evaluation_start(sc.design.faults, sc.options.get("after"))
+    out = {}
+    for stem, label in names.items():
+        entry = sc.thesis.get(f"{stem}_max_after")
+        if entry and isinstance(entry[1], (int, float)) and np.isfinite(t0):
+            out[label] = (float(entry[1]), t0)
+    return out
 
 
 def per_vessel_log(t, vals, title, outfile):

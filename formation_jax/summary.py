@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 
@@ -11,13 +12,63 @@ def _cell(x) -> str:
 
 
 def threshold_rows(sc, m: dict) -> list[tuple]:
-    """Rows for the case's thesis-reported quantities (sc.thesis: key -> (text, bound))."""
+    """Rows for the case's thesis-reported quantities (sc.thesis: key -> (text, bound)).
+
+    bound: None (the value is shown), a number b (criterion value <= b) or (">=", b)
+    (criterion value >= b, e.g. a wind-up that must exceed the cured case's bound). A
+    value that is missing or not finite (a solve that stopped early) fails its criterion."""
     rows = []
     for key, (thesis, bound) in sc.thesis.items():
-        val = m[key]
-        ok = "" if bound is None else ("yes" if val <= bound else "NO")
-        crit = "" if bound is None else f" (<= {bound:g})"
+        val = m.get(key, float("nan"))
+        if bound is None:
+            ok, crit = "", ""
+        else:
+            op, b = bound if isinstance(bound, tuple) else ("<=", bound)
+            good = (val >= b) if op == ">=" else (val <= b)
+            ok, crit = ("yes" if math.isfinite(val) and good else "NO"), f" ({op} {b:g})"
         rows.append((sc.case, key + crit, thesis, f"{val:.3g}", ok))
+    return rows
+
+
+def fault_rows(sc, m: dict, notes: dict | None = None) -> list[tuple]:
+    """Rows of the fault-case metrics present in `m` (metrics.fault_case_metrics), with the
+    thesis's words from `notes` (row kind -> text: "limit", "speed", "drift", "formation",
+    "path", "solve")."""
+    notes = notes or {}
+    rows = []
+    if "after_s" not in m:
+        return rows
+    c = sc.case
+    if not m["solved_to_end"]:
+        rows.append((c, "solve", notes.get("solve", ""), f"stopped at t = {m['solved_until_s']:.0f} s (metrics over the solved part)", "NO"))
+    if "limited_vessels" in m:
+        vs = ", ".join(map(str, m["limited_vessels"]))
+        rows.append((c, f"max surge of vessel {vs} over the run vs u_max", notes.get("limit", f"u_max = {m['u_max']:g} m/s"),
+                     ", ".join(f"{u:.6f}" for u in m["surge_max_limited"]) + f" (u_max {m['u_max']:g})",
+                     "yes" if m["surge_excess_max"] <= 1e-4 else "NO"))
+        rows.append((c, f"speed of the formation after {m['after_s']:g} s: mean; while vessel {vs} at u_max; otherwise",
+                     notes.get("speed", "the speed the saturating vessel allows"),
+                     f"{m['formation_speed_mean_after']:.2f}; {m['formation_speed_while_limited']:.2f} "
+                     f"({100 * m['limited_fraction_after']:.0f} % of the time); {m['formation_speed_while_free']:.2f} m/s "
+                     f"(U_d = {m['U_d_end']:g})", ""))
+    if "failed_vessels" in m:
+        vs = ", ".join(map(str, m["failed_vessels"]))
+        x, y = m["failed_position_at_fault"]
+        drift = "; ".join(f"{t:.0f} s: {sp:.2f} m/s, {crs:.0f} deg" for t, _, _, sp, crs in m["failed_drift"])
+        rows.append((c, f"vessel {vs} at the blackout ({m['failed_at_s']:g} s): north, east", notes.get("position", ""),
+                     f"{x:.0f} m, {y:.0f} m", ""))
+        rows.append((c, f"drift of vessel {vs}: speed over ground, course", notes.get("drift", ""), drift, ""))
+        lo, hi = (m["failed_course_range_deg"] + [float("nan")] * 2)[:2]
+        rows.append((c, f"course range of vessel {vs} after the blackout; 1/u slope vs d_u/m_11", "",
+                     f"{lo:.0f}-{hi:.0f} deg; {m['failed_inverse_surge_slope']:.4g} vs "
+                     f"{m.get('failed_inverse_surge_slope_model', float('nan')):.4g} 1/m", ""))
+        rows.append((c, "spacing error | |p_i - p_j| - |l_i - l_j| |: max after the blackout; at the end",
+                     notes.get("formation", "formation kept around the drifting vessel"),
+                     f"{m['spacing_error_max_after']:.2f} m; {m['spacing_error_end']:.2f} m", ""))
+        rows.append((c, "relative heading error: max after the blackout; at the end", notes.get("heading", ""),
+                     f"{m['relative_heading_error_max_after']:.3g} rad; {m['relative_heading_error_end']:.3g} rad", ""))
+        rows.append((c, "path-following weight: at the blackout; min after", notes.get("path", "the others abandon the path"),
+                     f"{m['path_following_at_fault']:.3g}; {m['path_following_min_after']:.3g}", ""))
     return rows
 
 

@@ -30,6 +30,35 @@ THESIS = {
     "D1-3": {
         "z_pos_inf_initial": ("large FRP position sync errors from one vessel's heading (Fig. 3.11a)", None),
     },
+    # Chapter 4 (Sec. 4.2.2) and Appendix D; docs/chapter4.md
+    "D1-sat": {
+        "z_inf_max_after": ("<= 1.6 after 500 s (Fig. 4.2a)", 1.6),
+        "q_inf_max_after": ("<= 0.85 after 500 s (Fig. 4.2a); an independent physical limit gives 0.90-0.98", 0.85),
+    },
+    "D1-blackout": {
+        "z_inf_max_after": ("formation kept around the drifting vessel (Fig. 4.14)", None),
+        "z_inf_end": ("steady sync errors after the blackout (Fig. 4.14)", None),
+    },
+    "paper-blackout": {
+        "failed_east_at_fault": ("~1250 m east at 550 s (Appendix D, Sec. VI)", None),
+        "z_inf_max_after": ("sync errors after the blackout 'within reasonable limits' (Fig. 2)", None),
+        "z_inf_end": ("steady-state sync errors (Fig. 2)", None),
+    },
+}
+
+# The thesis's words beside the generic fault rows (summary.fault_rows).
+NOTES = {
+    "D1-sat": {"speed": "the formation travels at the maximum speed vessel 3 allows (Fig. 4.3a)"},
+    "D1-blackout": {
+        "formation": "the other two keep the formation around the drifting vessel (Fig. 4.13)",
+        "path": "they 'forget' the path after the blackout",
+    },
+    "paper-blackout": {
+        "position": "east ~1250 m at 550 s",
+        "drift": "drifts south-east at ~0.6 m/s (time not stated)",
+        "formation": "the others follow it (Fig. 1)",
+        "path": "the operational vessels abandon the formation mission",
+    },
 }
 
 
@@ -101,6 +130,8 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     B, leader, path, formation, speed = build_mission(sec, r)
     g = sec.section("gains")
     gains = build_guidance_gains(g, r, B.shape[1])
+    # frame of the damping gain: the thesis's (3.9) ("body") or the paper's (19) of Appendix D ("earth")
+    gains["damping_frame"] = g.string("damping_frame", "body", choices=("body", "earth"))
     mu_extra = g.number("mu_gain", None) if g.has("mu_gain") else None
     g.finish()
     if mu_extra is not None:
@@ -111,7 +142,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     eta0, nu0, theta0 = build_initial(isec, r)
     isec.finish()
     options = C.report_options(
-        sec.section("report", None), {"coordination_threshold": 0.1, "path_threshold": 1.0, "window": [100.0, 300.0]}
+        sec.section("report", None), {"coordination_threshold": 0.1, "path_threshold": 1.0, "window": [100.0, 300.0], "after": None}
     )
     sec.finish()
     design = GroupAgreement(
@@ -130,10 +161,12 @@ def build(sec: C.Section, text: str = "") -> Scenario:
 
 
 # ------------------------------------------------------------------ metrics
-def guidance_metrics(sc: Scenario, ds) -> dict:
+def guidance_metrics(sc: Scenario, ds, formation=None) -> dict:
     """Metrics of the group-agreement guidance layer, shared by Designs 1 and 2:
     final/max |z|_inf and |q|_inf, |theta_dot - v_s| at the end, coordination and
-    path-convergence times, closest approach, final surge speeds, max sway."""
+    path-convergence times, closest approach, final surge speeds, max sway; and the
+    fault-case metrics of the run's faults (metrics.fault_case_metrics). `formation`:
+    the schedule l_i(t) (default the design's; Design 2 passes its guidance system's)."""
     from .. import metrics as M
 
     t = ds.time.values
@@ -141,7 +174,12 @@ def guidance_metrics(sc: Scenario, ds) -> dict:
     qinf = M.inf_norm(ds.q.values, 1)
     terr = np.abs(ds.theta_dot.values - ds.v_s.values)
     t_coord = M.settling_time(t, zinf, sc.options["coordination_threshold"])
-    return {
+    faults = M.fault_case_metrics(
+        ds, sc.design.faults, {"z_inf": zinf, "q_inf": qinf}, formation_speed=ds.path_speed.values,
+        path_following=ds.sigma2.values * ds.beta.values, formation_l=M.schedule_history(sc.design.formation if formation is None else formation, t),
+        vessels=sc.design.vessels, after=sc.options.get("after"),
+    )
+    return faults | {
         "z_inf_final": float(zinf[-1]),
         "z_inf_max": float(zinf.max()),
         "q_inf_final": float(qinf[-1]),
@@ -172,9 +210,9 @@ def metrics(sc: Scenario, ds) -> dict:
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     """(case, quantity, thesis, measured, ok) rows for the reproduction table."""
-    from ..summary import threshold_rows
+    from ..summary import fault_rows, threshold_rows
 
-    rows = threshold_rows(sc, m)
+    rows = threshold_rows(sc, m) + fault_rows(sc, m, NOTES.get(sc.case))
     rows.append((sc.case, "coordination time |z|_inf < %g" % sc.options["coordination_threshold"], "", f"{m['coordination_time_s']:.0f} s", ""))
     rows.append((sc.case, "|q|_inf when coordinated", "q still large (sync before path)", f"{m['q_inf_at_coordination']:.3g}", ""))
     rows.append((sc.case, "surge speed of vessel 2 at end vs U_d", "follows U_d", f"{m['surge_final'][1]:.4f} vs {m['U_d_final']:.4f}", ""))
@@ -189,13 +227,18 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
 
     from .. import plotting as P
 
+    ds = P.finite_part(ds)  # a solve that stopped early is plotted up to where it got
     t = ds.time.values
+    failures, events, limits = P.fault_annotations(sc.design.faults)
     files = []
     fig, ax = plt.subplots(figsize=(8, 7))
     P.north_east(ax, ds.eta.values, path_xy=P.path_xy(sc.design.path, ds.theta.values), pd=ds.p_d.values, n_ships=9)
-    ax.set_title(f"{sc.case}: north-east positions (Fig. 3.3)", fontsize=10)
+    P.mark_failures(ax, ds.eta.values, t, failures)
+    ax.set_title(f"{sc.case}: north-east positions (Figs. 3.3, 4.1, 4.13)", fontsize=10)
     files.append(P.save(fig, outdir / "north_east.png"))
-    files.append(P.sync_path_errors(ds, outdir / "errors.png", f"{sc.case}: synchronization and path errors (Figs. 3.7a, 3.9a)"))
+    bounds = P.after_bounds(sc, {"z_inf": "|z|_inf max", "q_inf": "|q|_inf max"})
+    files.append(P.sync_path_errors(ds, outdir / "errors.png", f"{sc.case}: synchronization and path errors (Figs. 3.7a, 3.9a, 4.2a, 4.14)",
+                                    bounds=bounds, events=events))
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     axes[0].plot(t, ds.theta_dot.values - ds.v_s.values, lw=1.0)
@@ -209,6 +252,8 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
         a.grid(True, lw=0.3)
     files.append(P.save(fig, outdir / "theta_rate.png"))
 
-    fig = P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: ")
+    fig = P.surge_limits(P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: "), limits, t)
+    for ax in fig.axes:
+        P.event_lines(ax, events)
     files.append(P.save(fig, outdir / "speeds.png"))
     return files

@@ -39,6 +39,27 @@ THESIS = {
         "b_tilde_inf_final": ("~1e-2, against b of size 1e6 (Fig. 3.16)", 1e-2),
         "surge2_error_final": ("u_2 -> U_d = 4 m/s (Fig. 3.17a)", 1e-4),
     },
+    # Chapter 4 (Sec. 4.2.2); docs/chapter4.md
+    "D2-sat": {
+        "z_inf_max_after": ("<= 3.3 after 500 s, estimator of vessel 3 off (Fig. 4.5)", 3.3),
+        "q_inf_max_after": ("<= 3.0 after 500 s, estimator of vessel 3 off (Fig. 4.5)", 3.0),
+    },
+    "D2-sat-windup": {
+        "z_inf_max_after": ("estimator on: wind-up destabilizes the loop; above the cured case's 3.3", (">=", 3.3)),
+        "q_inf_max_after": ("above the cured case's 3.0", (">=", 3.0)),
+    },
+    "D2-blackout": {
+        "z_inf_max_after": ("formation kept reasonably well, less smooth (Fig. 4.17)", None),
+    },
+}
+
+NOTES = {
+    "D2-sat": {"speed": "formation and path kept, stop-and-go oscillation (Fig. 4.7a)"},
+    "D2-sat-windup": {"speed": "the saturation destabilizes the loop", "solve": "may blow up"},
+    "D2-blackout": {
+        "formation": "formation kept reasonably well (Fig. 4.16); errors from vessel 1's tracking error (Fig. 4.18)",
+        "path": "",
+    },
 }
 
 
@@ -103,7 +124,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     b_hat0 = isec.array("b_hat", (r, 3), np.zeros((r, 3)))
     isec.finish()
     options = C.report_options(
-        sec.section("report", None), {"coordination_threshold": 0.1, "path_threshold": 1.0, "tracking_threshold": 0.1}
+        sec.section("report", None), {"coordination_threshold": 0.1, "path_threshold": 1.0, "tracking_threshold": 0.1, "after": None}
     )
     sec.finish()
     guidance = GroupAgreement(
@@ -137,7 +158,7 @@ def metrics(sc: Scenario, ds) -> dict:
     s1 = M.inf_norm(ds.s1.values, 2)  # (T, r)
     bt = M.inf_norm(ds.b_tilde.values, 2)  # (T, r)
     b = np.asarray(sc.design.disturbance)
-    out = guidance_metrics(sc, ds)
+    out = guidance_metrics(sc, ds, formation=sc.design.guidance.formation)
     surge, U = out["surge_final"], out["U_d_final"]
     out.update({
         "s1_inf_final": float(s1[-1].max()),
@@ -155,14 +176,30 @@ def metrics(sc: Scenario, ds) -> dict:
         "lyapunov_final": float(ds.lyapunov.values[-1]),
         "lyapunov_max_increase": float(np.max(np.diff(ds.lyapunov.values), initial=0.0)),
     })
+    if np.isfinite(out.get("after_s", np.nan)):
+        # tracking errors and bias-estimate errors after the fault: the estimator wind-up of Sec. 4.2.2.1
+        n = M.finite_length(ds)
+        w = t[:n] >= out["after_s"]
+        if w.any():
+            out["s1_inf_max_after_per_vessel"] = s1[:n][w].max(axis=0).tolist()
+            out["b_tilde_inf_max_after_per_vessel"] = bt[:n][w].max(axis=0).tolist()
     return out
 
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     """(case, quantity, thesis, measured, ok) rows for the reproduction table."""
-    from ..summary import threshold_rows
+    from ..summary import fault_rows, threshold_rows
 
-    rows = threshold_rows(sc, m)
+    rows = threshold_rows(sc, m) + fault_rows(sc, m, NOTES.get(sc.case))
+    if "b_tilde_inf_max_after_per_vessel" in m:
+        frozen = m.get("frozen_vessels", [])
+        what = (f"estimator of vessel(s) {', '.join(map(str, frozen))} frozen at {m['frozen_at_s']:g} s" if frozen
+                else "estimators on: the saturating vessel's winds up")
+        rows.append((sc.case, f"max inf-norm of b_tilde_i after {m['after_s']:g} s, per vessel ({what})",
+                     "the saturating vessel's estimate charges up" if "limited_vessels" in m else "",
+                     ", ".join(f"{v:.3g}" for v in m["b_tilde_inf_max_after_per_vessel"]), ""))
+        rows.append((sc.case, f"max inf-norm of s_1i after {m['after_s']:g} s, per vessel", "real vessels out of formation from time to time (Fig. 4.6)",
+                     ", ".join(f"{v:.3g}" for v in m["s1_inf_max_after_per_vessel"]), ""))
     rows.append((sc.case, "inf-norm of s_1i at end, per vessel", "~1e-7", ", ".join(f"{v:.2g}" for v in m["s1_inf_final_per_vessel"]), ""))
     rows.append((sc.case, "inf-norm of b_tilde_i at end, per vessel", "~1e-2", ", ".join(f"{v:.2g}" for v in m["b_tilde_inf_final_per_vessel"]), ""))
     rows.append((sc.case, "inf-norm of b_tilde relative to b, at end", "~1e-8", f"{m['b_tilde_relative_final']:.2g}", ""))
@@ -180,7 +217,9 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
 
     from .. import plotting as P
 
+    ds = P.finite_part(ds)  # a solve that stopped early (the wind-up may) is plotted up to where it got
     t = ds.time.values
+    failures, events, limits = P.fault_annotations(sc.design.faults)
     files = []
     path_xy = P.path_xy(sc.design.path, ds.theta.values)
 
@@ -191,10 +230,13 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
 
     fig, ax = plt.subplots(figsize=(8, 7))
     P.north_east(ax, ds.eta.values, path_xy=path_xy, pd=ds.p_d.values, n_ships=9, extra=virtual_tracks)
-    ax.set_title(f"{sc.case}: north-east positions, virtual vessels dotted (Fig. 3.13)", fontsize=10)
+    P.mark_failures(ax, ds.eta.values, t, failures)
+    ax.set_title(f"{sc.case}: north-east positions, virtual vessels dotted (Figs. 3.13, 4.4, 4.16)", fontsize=10)
     files.append(P.save(fig, outdir / "north_east.png"))
 
-    files.append(P.sync_path_errors(ds, outdir / "errors.png", f"{sc.case}: synchronization and path errors (Fig. 3.14)"))
+    bounds = P.after_bounds(sc, {"z_inf": "|z|_inf max", "q_inf": "|q|_inf max"})
+    files.append(P.sync_path_errors(ds, outdir / "errors.png", f"{sc.case}: synchronization and path errors (Figs. 3.14, 4.5, 4.17)",
+                                    bounds=bounds, events=events))
     for var, fname, label, fig_no in (
         ("s1", "tracking_errors.png", "|s_1i|_inf", "3.15"),
         ("b_tilde", "bias_errors.png", "|b_tilde_i|_inf", "3.16"),
@@ -202,7 +244,24 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
         title = f"{sc.case}: {label} per vessel (Fig. {fig_no})"
         files.append(P.per_vessel_log(t, np.max(np.abs(ds[var].values), axis=2), title, outdir / fname))
 
-    fig = P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: ")
-    fig.axes[0].set_title(f"{sc.case}: surge and sway speeds (Fig. 3.17)", fontsize=10)
+    fig = P.surge_limits(P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: "), limits, t)
+    fig.axes[0].set_title(f"{sc.case}: surge and sway speeds (Figs. 3.17, 4.7, 4.19)", fontsize=10)
+    for ax in fig.axes:
+        P.event_lines(ax, events)
     files.append(P.save(fig, outdir / "speeds.png"))
+
+    # the bias estimates against the true b (the wind-up of Sec. 4.2.2.1)
+    b = np.asarray(sc.design.disturbance)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for j, (ax, name) in enumerate(zip(axes, ("b_N [N]", "b_E [N]", "b_psi [N m]"))):
+        for i in range(ds.b_hat.shape[1]):
+            ax.plot(t, ds.b_hat.values[:, i, j], color=P.color(i), lw=1.0, label=f"b_hat, vessel {i + 1}")
+        ax.axhline(b[j], color="k", ls="--", lw=0.8, label="b (true)")
+        ax.set_ylabel(name)
+        ax.grid(True, lw=0.3)
+        P.event_lines(ax, events)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(f"{sc.case}: bias estimates b_hat_i (3.81) and the true b", fontsize=10)
+    axes[-1].set_xlabel("time [s]")
+    files.append(P.save(fig, outdir / "bias_estimates.png"))
     return files

@@ -34,6 +34,29 @@ THESIS = {
         "max_abs_sway_after_coordination": ("no sway shortly after coordination (Fig. 3.25b)", 0.05),
         "z1_inf_end_max": ("|z1|_inf converges (Fig. 3.26a)", 1e-2),
     },
+    # Chapter 4 (Sec. 4.2.2, 4.2.3); docs/chapter4.md
+    "D3-sat": {
+        "z1_inf_max_after": ("<= 1.65 after 500 s (Fig. 4.9a)", 1.65),
+        "zeta3_tilde_max_after": ("<= 0.01 rad after 500 s (Fig. 4.9b)", 0.01),
+        "along_track_max_after": ("|s| <= 0.35 m after 500 s (Fig. 4.10)", 0.35),
+        "cross_track_max_after": ("|e| <= 0.3 m after 500 s (Fig. 4.10)", 0.3),
+    },
+    "D3-blackout": {
+        "spacing_error_end": ("positions kept (Fig. 4.20)", None),
+        "relative_heading_error_end": ("relative headings not kept (Fig. 4.20)", None),
+    },
+    "D3-swap": {
+        "frame_turn_rad": ("F rotates by pi (Sec. 4.2.3)", None),
+    },
+}
+
+NOTES = {
+    "D3-sat": {"speed": "F travels at the speed vessel 3 allows (Figs. 4.11a, 4.12)"},
+    "D3-blackout": {
+        "formation": "the formation is kept in terms of position (Figs. 4.20, 4.21a)",
+        "heading": "the relative headings are not kept",
+        "path": "",
+    },
 }
 
 
@@ -143,7 +166,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     zeta0 = isec.array("zeta", (3,))
     om0 = isec.array("omega_zeta", (3,), np.zeros(3))
     isec.finish()
-    options = C.report_options(sec.section("report", None), {"coordination_threshold": 1.0, "settle_margin": 100.0, "end_window": 100.0})
+    options = C.report_options(sec.section("report", None), {"coordination_threshold": 1.0, "settle_margin": 100.0, "end_window": 100.0, "after": None})
     sec.finish()
     design = LosManeuvering(
         vessels=stack(vessels),
@@ -178,7 +201,15 @@ def metrics(sc: Scenario, ds) -> dict:
     # the errors settle to a floor that oscillates with the path (set by the integration
     # tolerance, docs/design3_stiffness.md): report the max over the last end_window s too
     end = t >= t[-1] - sc.options["end_window"]
-    return {
+    l = M.schedule_history(sc.design.formation, t)
+    if "psi_c" in ds:  # relative headings from algorithm (3.188): the filter states
+        l[:, :, 2] = ds.psi_c.values[:, :, 0]
+    faults = M.fault_case_metrics(
+        ds, sc.design.faults, {"z1_inf": z1inf, "zeta3_tilde": zt, "along_track": s, "cross_track": e},
+        formation_speed=fv[:, 0], path_following=s1, formation_l=l, vessels=sc.design.vessels,
+        after=sc.options.get("after"),
+    )
+    return faults | {
         "z1_inf_end_max": float(z1inf[end].max()),
         "zeta3_tilde_end_max": float(zt[end].max()),
         "cross_track_end_max": float(e[end].max()),
@@ -200,7 +231,17 @@ def metrics(sc: Scenario, ds) -> dict:
         "frame_surge_final": float(fv[-1, 0]),
         "frame_sway_max_abs_after_coordination": float(np.max(np.abs(fv[after, 1]))) if after.any() else float("nan"),
         "U_d_final": float(ds.U_d.values[-1]),
+        # the turn of F during the coordination phase (the swap of Sec. 4.2.3: pi)
+        "frame_turn_rad": _frame_turn(t, ds.zeta.values[:, 2], t_coord),
+        "vessel_turn_rad": _frame_turn(t, ds.eta.values[:, :, 2], t_coord).tolist(),
     }
+
+
+def _frame_turn(t, angle, t_end):
+    """angle(t_end) - angle(0) of an unwrapped angle (F's zeta_3 or the vessels' psi_i), up
+    to the coordination time t_end (the last output time if it never coordinates)."""
+    k = int(np.argmin(np.abs(t - t_end))) if np.isfinite(t_end) else len(t) - 1
+    return np.asarray(angle[k] - angle[0]) if np.ndim(angle) > 1 else float(angle[k] - angle[0])
 
 
 def _travel(t, speed, t_end):
@@ -215,9 +256,9 @@ def _travel(t, speed, t_end):
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     """(case, quantity, thesis, measured, ok) rows for the reproduction table."""
-    from ..summary import threshold_rows
+    from ..summary import fault_rows, threshold_rows
 
-    rows = threshold_rows(sc, m)
+    rows = threshold_rows(sc, m) + fault_rows(sc, m, NOTES.get(sc.case))
     thr = sc.options["coordination_threshold"]
     rows.append((sc.case, f"coordination time |z1|_inf < {thr:g} m", "", f"{m['coordination_time_s']:.0f} s", ""))
     rows.append((sc.case, "F moves at U_d/2 (sigma_1 >= 0.5) from", "after coordination", f"{m['frame_start_time_s']:.0f} s", ""))
@@ -234,7 +275,9 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
 
     from .. import plotting as P
 
+    ds = P.finite_part(ds)  # a solve that stopped early is plotted up to where it got
     t = ds.time.values
+    failures, events, limits = P.fault_annotations(sc.design.faults)
     files = []
     d = sc.design
     eta_d = ds.eta_d.values  # (T, r, 3)
@@ -250,22 +293,43 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
     fig, ax = plt.subplots(figsize=(8, 8))
     P.north_east(ax, ds.eta.values, path_xy=P.path_xy(d.path, ds.theta.values), pd=ds.path_point.values,
                  n_ships=n_ships, extra=formation_bar)
-    ax.set_title(f"{sc.case}: north-east positions and the formation bar (Figs. 3.19, 3.24)", fontsize=10)
+    P.mark_failures(ax, ds.eta.values, t, failures)
+    ax.set_title(f"{sc.case}: north-east positions and the formation bar (Figs. 3.19, 3.24, 4.8, 4.20)", fontsize=10)
     files.append(P.save(fig, outdir / "north_east.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     P.log_series(ax, t, {"|z_1|_inf": np.max(np.abs(ds.z1.values), axis=(1, 2)),
                          "|zeta_3 - psi_los|": ds.zeta3_tilde.values},
-                 title=f"{sc.case}: formation and LOS heading errors (Figs. 3.20, 3.26)")
+                 title=f"{sc.case}: formation and LOS heading errors (Figs. 3.20, 3.26, 4.9, 4.21a)")
+    P.bound_lines(ax, P.after_bounds(sc, {"z1_inf": "|z_1|_inf max", "zeta3_tilde": "|zeta_3 - psi_los| max"}), t[-1])
+    P.event_lines(ax, events)
     files.append(P.save(fig, outdir / "errors.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     P.log_series(ax, t, {"|e| cross-track": ds.cross_track.values, "|s| along-track": ds.along_track.values},
-                 ylabel="[m]", title=f"{sc.case}: cross- and along-track errors of F (Fig. 3.21)")
+                 ylabel="[m]", title=f"{sc.case}: cross- and along-track errors of F (Figs. 3.21, 4.10)")
+    P.bound_lines(ax, P.after_bounds(sc, {"cross_track": "|e| max", "along_track": "|s| max"}), t[-1])
+    P.event_lines(ax, events)
     files.append(P.save(fig, outdir / "track_errors.png"))
 
-    fig = P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: vessels' ")
+    fig = P.surge_limits(P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: vessels' "), limits, t)
+    for ax in fig.axes:
+        P.event_lines(ax, events)
     files.append(P.save(fig, outdir / "speeds.png"))
+
+    # headings relative to F against the prescribed psi_ci (blackout: not kept, Sec. 4.2.2.2; swap: turn by pi)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    rel = ds.eta.values[:, :, 2] - ds.zeta.values[:, None, 2]
+    rel = (rel + np.pi) % (2 * np.pi) - np.pi
+    for i in range(rel.shape[1]):
+        ax.plot(t, rel[:, i], color=P.color(i), lw=1.0, label=f"psi_{i + 1} - zeta_3")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("[rad]")
+    ax.set_title(f"{sc.case}: headings relative to F (prescribed: psi_ci)", fontsize=10)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=8)
+    P.event_lines(ax, events)
+    files.append(P.save(fig, outdir / "relative_headings_F.png"))
 
     fv = ds.frame_velocity.values
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
