@@ -201,6 +201,7 @@ def metrics(sc: Scenario, ds) -> dict:
     # the errors settle to a floor that oscillates with the path (set by the integration
     # tolerance, docs/design3_stiffness.md): report the max over the last end_window s too
     end = t >= t[-1] - sc.options["end_window"]
+    t_move = M.first_time_below(t, -s1, -0.5)  # sigma_1 >= 0.5: F moves at U_d/2
     l = M.schedule_history(sc.design.formation, t)
     if "psi_c" in ds:  # relative headings from algorithm (3.188): the filter states
         l[:, :, 2] = ds.psi_c.values[:, :, 0]
@@ -224,22 +225,22 @@ def metrics(sc: Scenario, ds) -> dict:
         "sigma1_max_while_uncoordinated": float(s1[unc].max()) if unc.any() else 0.0,
         # distance F is driven by its nominal motion U_d sigma_1 (3.153) before |z1|_inf < threshold
         "frame_travel_before_coordination_m": _travel(t, ds.U_d.values * s1, t_coord),
-        "frame_start_time_s": M.first_time_below(t, -s1, -0.5),  # sigma_1 >= 0.5: F moves at U_d/2
+        "frame_start_time_s": t_move,
         "zeta3_tilde_at_coordination": float(np.interp(t_coord, t, zt)) if np.isfinite(t_coord) else float("nan"),
         "max_abs_sway_after_coordination": float(np.max(np.abs(ds.nu.values[after, :, 1]))) if after.any() else float("nan"),
         "max_abs_sway": np.max(np.abs(ds.nu.values[:, :, 1]), axis=0).tolist(),
         "frame_surge_final": float(fv[-1, 0]),
         "frame_sway_max_abs_after_coordination": float(np.max(np.abs(fv[after, 1]))) if after.any() else float("nan"),
         "U_d_final": float(ds.U_d.values[-1]),
-        # the turn of F during the coordination phase (the swap of Sec. 4.2.3: pi)
-        "frame_turn_rad": _frame_turn(t, ds.zeta.values[:, 2], t_coord),
-        "vessel_turn_rad": _frame_turn(t, ds.eta.values[:, :, 2], t_coord).tolist(),
+        # turns before F starts along the path (sigma_1 >= 0.5): the swap of Sec. 4.2.3 (pi)
+        "frame_turn_rad": _turn(t, ds.zeta.values[:, 2], t_move),
+        "vessel_turn_rad": _turn(t, ds.eta.values[:, :, 2], t_move).tolist(),
     }
 
 
-def _frame_turn(t, angle, t_end):
-    """angle(t_end) - angle(0) of an unwrapped angle (F's zeta_3 or the vessels' psi_i), up
-    to the coordination time t_end (the last output time if it never coordinates)."""
+def _turn(t, angle, t_end):
+    """angle(t_end) - angle(0) of an unwrapped angle (F's zeta_3 or the vessels' psi_i);
+    t_end: the time F starts moving (the last output time if it never does)."""
     k = int(np.argmin(np.abs(t - t_end))) if np.isfinite(t_end) else len(t) - 1
     return np.asarray(angle[k] - angle[0]) if np.ndim(angle) > 1 else float(angle[k] - angle[0])
 
