@@ -194,7 +194,7 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     if "b_tilde_inf_max_after_per_vessel" in m:
         frozen = m.get("frozen_vessels", [])
         what = (f"estimator of vessel(s) {', '.join(map(str, frozen))} frozen at {m['frozen_at_s']:g} s" if frozen
-                else "estimators on: the saturating vessel's winds up")
+                else "estimators on")
         rows.append((sc.case, f"max inf-norm of b_tilde_i after {m['after_s']:g} s, per vessel ({what})",
                      "the saturating vessel's estimate charges up" if "limited_vessels" in m else "",
                      ", ".join(f"{v:.3g}" for v in m["b_tilde_inf_max_after_per_vessel"]), ""))

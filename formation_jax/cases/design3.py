@@ -47,6 +47,7 @@ THESIS = {
     },
     "D3-swap": {
         "frame_turn_rad": ("F rotates by pi (Sec. 4.2.3)", None),
+        "min_distance": ("no collision (Sec. 4.2.3); criterion: the 10 m safety distance", (">=", 10.0)),
     },
 }
 
