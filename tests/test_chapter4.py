@@ -316,3 +316,18 @@ def test_design3_blackout_positions_kept_headings_not(solved):
     assert m["relative_heading_error_end"] > 0.3
     assert d1.metrics["relative_heading_error_end"] < 0.05
     assert m["relative_heading_error_end"] > 10 * d1.metrics["relative_heading_error_end"]
+
+
+def test_damping_frame_config_key():
+    """[gains] damping_frame selects the form of Design 1's damping: the paper case is built in
+    the Earth frame, the thesis cases in the body frame (default); a bad value gets one sentence."""
+    from formation_jax.config import ConfigError
+
+    assert load_scenario(CONFIGS / "paper_blackout.toml").design.damping_frame == "earth"
+    assert load_scenario(CONFIGS / "design1_blackout.toml").design.damping_frame == "body"
+    bad = text_of("paper_blackout", frame=('damping_frame = "earth"', 'damping_frame = "world"'))
+    with pytest.raises(ConfigError, match=r"^gains\.damping_frame = 'world' is not valid; expected one of 'body', 'earth'$"):
+        scenario_from_text(bad)
+    d2 = text_of("design2_blackout", frame=("[gains]\n", '[gains]\ndamping_frame = "earth"\n'))
+    with pytest.raises(ConfigError, match=r"gains\.damping_frame is not a known key"):
+        scenario_from_text(d2)

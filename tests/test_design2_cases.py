@@ -72,7 +72,7 @@ def test_case_figures(case_run, tmp_path):
     sc, res = case_run
     files = sc.module.figures(sc, res.dataset, tmp_path)
     names = sorted(Path(f).name for f in files)
-    assert names == ["bias_errors.png", "errors.png", "north_east.png", "speeds.png", "tracking_errors.png"]
+    assert names == ["bias_errors.png", "bias_estimates.png", "errors.png", "north_east.png", "speeds.png", "tracking_errors.png"]
     assert all(Path(f).stat().st_size > 10_000 for f in files)
 
 
