@@ -165,7 +165,7 @@ def fault_events(faults) -> dict:
     from .faults import Effectiveness, EstimatorFreeze, SurgeLimit
 
     out = {"surge_limit": [], "blackout": [], "effectiveness": [], "estimator_freeze": []}
-    for f in getattr(faults, "items", ()):
+    for f in faults.items:
         vs = _active_vessels(f)
         start = float(np.asarray(f.start))
         if not vs or not np.isfinite(start):
@@ -184,7 +184,7 @@ def evaluation_start(faults, after=None) -> float:
     of the first fault that touches something (nan without faults)."""
     if after is not None:
         return float(after)
-    t = float(np.asarray(faults.first_start())) if getattr(faults, "items", ()) else float("inf")
+    t = float(np.asarray(faults.first_start())) if faults.items else float("inf")
     return t if np.isfinite(t) else float("nan")
 
 
