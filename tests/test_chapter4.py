@@ -65,7 +65,7 @@ def assert_surge_limited(res, vessel, u_max):
 
 def test_design1_surge_limit_short_horizon():
     """design1_saturation.toml with u_max = 1.5 m/s over 150 s: vessel 3 (2.9 m/s at 100 s
-    without the limit) is held at 1.5 m/s, and the formation slows to what it allows."""
+    without the limit) is held at 1.5 m/s for part of the run."""
     sc = short("design1_saturation", 150.0, u=("u_max = 5.0", "u_max = 1.5"), after=("after = 500.0", "after = 0.0"))
     res = run(sc)
     assert_surge_limited(res, 2, 1.5)
@@ -132,7 +132,7 @@ def test_design3_surge_limit_short_horizon(design3_short):
 
 def test_design3_swap_turns_frame_by_pi_without_collision(design3_short):
     """Sec. 4.2.3: F rotates by pi at once (within 1 s), the vessels turn by pi on the spot,
-    and no two vessels come closer than their 80 m spacing. (By the time F starts along the
+    and no two vessels come closer than 79 m (their spacing is 80 m). (By the time F starts along the
     path, sigma_1 >= 0.5, its LOS law has begun to turn it a little further.)"""
     res = design3_short["swap"]
     ds, m = res.dataset, res.metrics
