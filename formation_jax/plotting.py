@@ -112,30 +112,18 @@ def path_xy(path, theta, n=800):
     return np.asarray(jax.vmap(path.position)(np.linspace(lo, hi, n)))
 
 
-<<<<<<< HEAD
 def sync_path_norms(ds) -> dict:
     """The synchronization and path error norms of Designs 1 and 2: label -> (T,) array."""
     return {"|z|_inf": np.max(np.abs(ds.z.values), axis=(1, 2)), "|q|_inf": np.max(np.abs(ds.q.values), axis=1)}
 
 
-def sync_path_errors(ds, outfile, title):
-    """|z|_inf and |q|_inf on a log scale (Figs. 3.7a, 3.9a, 3.14)."""
-    fig, ax = plt.subplots(figsize=(8, 4))
-    log_series(ax, ds.time.values, sync_path_norms(ds), title=title)
-=======
 def sync_path_errors(ds, outfile, title, bounds=None, events=()):
     """|z|_inf and |q|_inf on a log scale (Figs. 3.7a, 3.9a, 3.14, 4.2a, 4.5, 4.14, 4.17),
     with the thesis's bounds (label -> (value, t_from)) and fault times (`events`)."""
     fig, ax = plt.subplots(figsize=(8, 4))
-    log_series(
-        ax,
-        ds.time.values,
-        {"|z|_inf": np.max(np.abs(ds.z.values), axis=(1, 2)), "|q|_inf": np.max(np.abs(ds.q.values), axis=1)},
-        title=title,
-    )
+    log_series(ax, ds.time.values, sync_path_norms(ds), title=title)
     bound_lines(ax, bounds, ds.time.values[-1])
     event_lines(ax, events)
->>>>>>> issue7cases
     return save(fig, outfile)
 
 

@@ -304,16 +304,10 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
     files.append(P.save(fig, outdir / "north_east.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
-<<<<<<< HEAD
     P.log_series(ax, t, error_norms(ds),
-                 title=f"{sc.case}: formation and LOS heading errors (Figs. 3.20, 3.26)")
-=======
-    P.log_series(ax, t, {"|z_1|_inf": np.max(np.abs(ds.z1.values), axis=(1, 2)),
-                         "|zeta_3 - psi_los|": ds.zeta3_tilde.values},
                  title=f"{sc.case}: formation and LOS heading errors (Figs. 3.20, 3.26, 4.9, 4.21a)")
     P.bound_lines(ax, P.after_bounds(sc, {"z1_inf": "|z_1|_inf max", "zeta3_tilde": "|zeta_3 - psi_los| max"}), t[-1])
     P.event_lines(ax, events)
->>>>>>> issue7cases
     files.append(P.save(fig, outdir / "errors.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
