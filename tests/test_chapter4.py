@@ -168,10 +168,10 @@ def test_failed_solve_is_reported_not_raised(tmp_path):
     rows = sc.module.summary_rows(sc, m)
     solve_row = [r for r in rows if r[1] == "solve"]
     assert solve_row and solve_row[0][4] == "NO" and f"t = {m['solved_until_s']:.0f} s" in solve_row[0][3]
-    summary = write_summary([("design1_saturation", sc, m)], tmp_path / "summary.md")
-    assert "stopped at" in Path(summary).read_text()
     files = write_outputs(sc, res, tmp_path / "out")
     assert (tmp_path / "out" / "trajectory.nc").is_file() and len(files) == 4
+    summary = write_summary([(tmp_path / "out", sc, m, files)], tmp_path / "summary.md")
+    assert "stopped at" in Path(summary).read_text()
 
 
 # ------------------------------------------------------------------ slow: the configs
