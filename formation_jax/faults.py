@@ -12,7 +12,7 @@ fault with an empty mask or an empty window (start = +inf). Every parameter
 serves a batch that mixes failing and healthy scenarios, and `grad` passes
 through the smooth variants.
 
-Kinds (README, "Fault models"):
+Kinds (docs/faults.md):
 
     Effectiveness   tau_ij <- (1 - w_i(t) (1 - delta_j)) tau_ij, delta in [0, 1]^3;
                     `blackout` is delta = 0: tau_i = 0 (Sec. 4.2.2.2)
@@ -29,9 +29,10 @@ Kinds (README, "Fault models"):
                     vessel's state)
 
 Smooth variants (`smooth=True`, for gradients) replace each hard switch by a
-C-infinity one with sharpness k: the window by logistic functions of
-k (t - start) and k (end - t) [k in 1/s], clip/relu by softplus(k x)/k of the
-normalized quantity. The hard variant is the default.
+smooth one with sharpness k: the window by logistic functions of
+k (t - start) and k (end - t) [k in 1/s], the clips by softplus(k x)/k of the
+normalized quantity (x = tau/tau_max; x = (u_max - u)/band) [k dimensionless].
+The hard variant is the default. docs/faults.md has the models in full.
 """
 
 from __future__ import annotations
@@ -60,6 +61,14 @@ def _vector(x):
 def _softplus(x, k):
     """softplus(k x) / k: a smooth relu of sharpness k."""
     return jax.nn.softplus(k * x) / k
+
+
+def _logistic(x, k):
+    """sigmoid(k x), and exactly 1 (x = +inf) or 0 (x = -inf) with zero derivatives
+    where x is infinite (the double-where trick)."""
+    x = jnp.asarray(x, dtype=float)
+    finite = jnp.isfinite(x)
+    return jnp.where(finite, jax.nn.sigmoid(k * jnp.where(finite, x, 0.0)), (x > 0).astype(float))
 
 
 def _jump(t):
@@ -92,10 +101,12 @@ class AbstractFault(eqx.Module):
             raise ValueError(f"{type(self).__name__}.start and .end must be scalars")
 
     def window(self, t):
-        """1 inside [start, end), 0 outside (logistic edges for the smooth variant)."""
+        """1 inside [start, end), 0 outside; the smooth variant has logistic edges
+        sigmoid(k (t - start)) sigmoid(k (end - t)), where an infinite edge gives
+        exactly 0 or 1 with finite derivatives (k * inf would make the derivative
+        with respect to k, and in forward mode every derivative, NaN)."""
         if self.smooth:
-            k = self.sharpness
-            return jax.nn.sigmoid(k * (t - self.start)) * jax.nn.sigmoid(k * (self.end - t))
+            return _logistic(t - self.start, self.sharpness) * _logistic(self.end - t, self.sharpness)
         return ((t >= self.start) & (t < self.end)).astype(float)
 
     def weight(self, t):
@@ -147,17 +158,27 @@ class SurgeLimit(AbstractFault):
     """Physical surge-speed limit u <= u_max (Sec. 4.2.2.1, "saturation").
 
     With u_dot_cmd the surge acceleration the commanded tau would give (the plant
-    (2.9b) with the vessel's own model), the applied surge thrust is
+    (2.9b) with the vessel's own model and the disturbance), the applied surge
+    thrust is
 
         tau_u <- tau_u - w (1 - g(u)) relu(u_dot_cmd) / (M^-1)_11,
-        g(u) = clip((u_max - u) / band, 0, 1),
+        g(u) = clip(x, 0, 1),  x = (u_max - u) / band,
 
     so the accelerating part of the thrust fades out over the last `band` m/s
-    below u_max and u_dot = g(u) u_dot_cmd there: the vector field stays
-    Lipschitz (no sliding mode at u_max for the step-size controller) and
-    u = u_max is never crossed from below. Decelerating thrust is never cut.
-    Sway and yaw are untouched (the surge row of M is decoupled in Appendix B;
-    for a coupled M the surge acceleration is still the one limited).
+    below u_max and u_dot = g(u) u_dot_cmd when accelerating: the vector field
+    stays Lipschitz (no sliding mode at u_max for the step-size controller) and
+    u = u_max is never crossed from below (u_dot <= u_dot_cmd (u_max - u)/band).
+    Decelerating thrust is never cut. Sway and yaw thrust are untouched; the surge
+    acceleration changes by exactly the cut times (M^-1)_11 for any M (for the
+    decoupled surge row of Appendix B, sway and yaw accelerations are unchanged).
+
+    Smooth variant: g_k(x) = (softplus(k x) - softplus(k (x - 1))) / k, a smooth
+    clip of the normalized speed x (k dimensionless; |g_k - g| <= log(2)/k, at
+    x = 0 and x = 1). relu(u_dot_cmd) stays exact (the cut and the vector field
+    stay continuous; it only switches where the cut is zero), so no decelerating
+    thrust is ever cut and no force appears at u_dot_cmd = 0. Above u_max
+    g_k ~ exp(-k (u - u_max)/band)/k: the speed creeps at most a few band/k
+    above u_max.
     """
 
     mask: Float[Array, " r"] = eqx.field(converter=_vector)
@@ -170,19 +191,18 @@ class SurgeLimit(AbstractFault):
 
     is_limit: ClassVar[bool] = True
 
-    def actuate(self, t, tau, eta, nu, plant):
-        u = nu[:, 0]
-        nu_dot_cmd = plant.acceleration(eta, nu, tau)
-        a = nu_dot_cmd[:, 0]
-        Minv11 = jnp.linalg.inv(plant.vessels.M)[:, 0, 0]
+    def gate(self, u):
+        """g(u) in [0, 1]: the fraction of an accelerating surge acceleration delivered."""
+        x = (self.u_max - u) / self.band
         if self.smooth:
             k = self.sharpness
-            fade = jax.nn.sigmoid(k * (u - self.u_max + 0.5 * self.band))  # 1 - g(u)
-            excess = _softplus(a, k)
-        else:
-            fade = 1.0 - jnp.clip((self.u_max - u) / self.band, 0.0, 1.0)
-            excess = jnp.maximum(a, 0.0)
-        cut = self.weight(t) * fade * excess / Minv11
+            return _softplus(x, k) - _softplus(x - 1.0, k)
+        return jnp.clip(x, 0.0, 1.0)
+
+    def actuate(self, t, tau, eta, nu, plant):
+        a = plant.acceleration(eta, nu, tau)[:, 0]
+        Minv11 = jnp.linalg.inv(plant.vessels.M)[:, 0, 0]
+        cut = self.weight(t) * (1.0 - self.gate(nu[:, 0])) * jnp.maximum(a, 0.0) / Minv11
         return tau.at[:, 0].add(-cut)
 
 

@@ -3,7 +3,7 @@
 Safety metrics (pure JAX, one implementation for a batch and a report): a solve
 saves an `closed_loop.Observation` at each output time (SaveAt(fn=...)), and
 `summarize` reduces those to a `SafetySummary`, inside the compiled, vmapped
-solve of a batch or after a single run alike. Definitions (README, "Safety
+solve of a batch or after a single run alike. Definitions (docs/faults.md, "Safety
 metrics"):
 
     min_distance                       min over the output times of the smallest distance
@@ -68,10 +68,12 @@ def _trapezoid(y, ts):
 
 def settle_time_after(ts, series, t_ref, threshold):
     """First output time t >= t_ref after which `series` < threshold at every later output
-    time, minus t_ref; inf if it is not below the threshold at the last output time."""
+    time, minus t_ref (0 if it already holds at t_ref); inf if it is not below the
+    threshold at the last output time, or if t_ref is after the last output time
+    (a fault that has not ended within the run)."""
     above = (series >= threshold) & (ts >= t_ref)
     last_above = jnp.max(jnp.where(above, jnp.arange(ts.shape[0]), -1))
-    never = last_above == ts.shape[0] - 1
+    never = (last_above == ts.shape[0] - 1) | (t_ref > ts[-1])
     first_ok = jnp.where(last_above < 0, jnp.maximum(t_ref, ts[0]), ts[jnp.minimum(last_above + 1, ts.shape[0] - 1)])
     return jnp.where(never, jnp.inf, jnp.maximum(first_ok - t_ref, 0.0))
 

@@ -1,4 +1,4 @@
-"""[[faults]] tables -> a `faults.Faults` chain, validated (README, "Fault models").
+"""[[faults]] tables -> a `faults.Faults` chain, validated (docs/faults.md).
 
     [[faults]]
     kind = "blackout"       # effectiveness, surge_limit, force_limit, estimator_freeze, link_loss
@@ -94,7 +94,7 @@ def build_fault(sec: C.Section, r: int, design: str, B: np.ndarray | None):
         mask = _vessel_mask(sec, r)
     start = _time(sec, "start", 0.0)
     end = _time(sec, "end", math.inf)
-    if end <= start:
+    if end <= start and math.isfinite(start):
         raise C.ConfigError(f"{sec.field('end')} = {end:g} is not after start = {start:g}; a fault window needs end > start")
     smooth = sec.boolean("smooth", False)
     sharp = sec.number("sharpness", _DEFAULT_SHARPNESS.get(kind, 10.0), positive=True)

@@ -1,0 +1,306 @@
+"""The fault machinery (faults.py, closed_loop.py, metrics.py, cases/fault_config.py).
+
+Hand-checked effects of every fault kind on tau, windows and jump times, inert faults,
+the composition order of the chain, LinkLoss per design, Design 1's Earth-frame damping,
+the physics of a blackout and of the surge limit along solves, a batch that mixes failing
+and healthy scenarios, a gradient through a smooth limit against finite differences, bad
+[[faults]] configs on the CLI, and the safety metrics against hand-computed values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import equinox as eqx
+import helpers_design1 as h1
+import helpers_design2 as h2
+import helpers_design3 as h3
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from formation_jax import faults as F
+from formation_jax import metrics, simulate, vessel
+from formation_jax.closed_loop import Observation, plant_of
+from formation_jax.kinematics import rotation
+
+R = 3
+ETA = jnp.array([[0.0, 0.0, 0.3], [10.0, 5.0, -1.2], [-20.0, 7.0, 2.5]])
+TAU = jnp.array([[1e4, -2e4, 3e6], [4e4, 5e4, -6e6], [-7e4, 8e4, 9e6]])
+
+
+def plant(b=(0.0, 0.0, 0.0)):
+    return F.Plant(vessels=vessel.stack([vessel.waterfall()] * R), disturbance=jnp.asarray(b, float))
+
+
+def nu_of(u):
+    return jnp.column_stack([jnp.asarray(u, float), jnp.array([0.2, -0.1, 0.0]), jnp.array([0.001, -0.002, 0.0])])
+
+
+NU = nu_of([1.0, 2.0, -0.5])
+
+
+# ------------------------------------------------------------------ each kind on tau
+def test_effectiveness_scales_each_dof_of_the_masked_vessel_inside_its_window():
+    f = F.Effectiveness(mask=[0, 1, 0], delta=[0.5, 1.0, 0.25], start=10.0, end=20.0)
+    expected = np.array(TAU)
+    expected[1] = [0.5 * 4e4, 5e4, 0.25 * -6e6]
+    np.testing.assert_array_equal(f.actuate(15.0, TAU, ETA, NU, plant()), expected)
+    np.testing.assert_array_equal(f.actuate(10.0, TAU, ETA, NU, plant()), expected)  # start is inside
+    np.testing.assert_array_equal(f.actuate(9.999, TAU, ETA, NU, plant()), TAU)
+    np.testing.assert_array_equal(f.actuate(20.0, TAU, ETA, NU, plant()), TAU)  # end is outside
+
+
+def test_blackout_zeroes_tau_of_its_vessels_only():
+    f = F.blackout([1, 0, 1], start=5.0)
+    out = np.asarray(f.actuate(6.0, TAU, ETA, NU, plant()))
+    np.testing.assert_array_equal(out[[0, 2]], 0.0)
+    np.testing.assert_array_equal(out[1], TAU[1])
+    assert isinstance(f, F.Effectiveness) and np.all(np.asarray(f.delta) == 0.0)
+
+
+def test_force_limit_clips_each_dof_of_the_masked_vessels():
+    f = F.ForceLimit(mask=[1, 1, 0], tau_max=[3e4, 6e4, 5e6])
+    out = np.asarray(f.actuate(0.0, TAU, ETA, NU, plant()))
+    np.testing.assert_array_equal(out[0], [1e4, -2e4, 3e6])  # within the limits
+    np.testing.assert_array_equal(out[1], [3e4, 5e4, -5e6])
+    np.testing.assert_array_equal(out[2], TAU[2])  # not masked
+
+
+def test_smooth_force_limit_is_within_log2_over_k_of_the_clip():
+    k = 20.0
+    tau_max = jnp.array([3e4, 6e4, 5e6])
+    hard = F.ForceLimit(mask=[1, 1, 1], tau_max=tau_max)
+    soft = F.ForceLimit(mask=[1, 1, 1], tau_max=tau_max, smooth=True, sharpness=k)
+    taus = jnp.linspace(-3.0, 3.0, 601)[:, None, None] * tau_max[None, None, :] * jnp.ones((1, R, 1))
+    h = jax.vmap(lambda t: hard.actuate(100.0, t, ETA, NU, plant()))(taus)
+    s = jax.vmap(lambda t: soft.actuate(100.0, t, ETA, NU, plant()))(taus)  # inside the window
+    err = np.abs(np.asarray(s - h)) / np.asarray(tau_max)
+    assert err.max() <= math.log(2.0) / k + 1e-12
+    assert err.max() > 0.5 * math.log(2.0) / k  # it is not the clip itself
+    assert np.all(np.abs(np.asarray(s)) <= np.asarray(tau_max) * (1 + 1e-12))  # never beyond the limit
+
+
+@pytest.mark.parametrize("b", [(0.0, 0.0, 0.0), (2e4, -1e4, 0.0)])
+def test_surge_limit_delivers_g_of_u_times_the_commanded_acceleration(b):
+    """u_max = 2, band = 0.1: g(u) = 1 at u = 1.5, 0.5 at u = 1.95, 0 at u = 2.05 (above u_max)."""
+    p = plant(b)
+    nu = nu_of([1.5, 1.95, 2.05])
+    tau = jnp.array([[2e5, 1e4, 1e5], [2e5, -1e4, -1e5], [2e5, 0.0, 1e5]])  # accelerating in surge
+    f = F.SurgeLimit(mask=[1, 1, 1], u_max=2.0, band=0.1, start=1.0, end=9.0)
+    a_cmd = np.asarray(p.acceleration(ETA, nu, tau))
+    a = np.asarray(p.acceleration(ETA, nu, f.actuate(5.0, tau, ETA, nu, p)))
+    assert np.all(a_cmd[:, 0] > 0)
+    np.testing.assert_allclose(a[:, 0], np.array([1.0, 0.5, 0.0]) * a_cmd[:, 0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(a[:, 1:], a_cmd[:, 1:], rtol=1e-12, atol=1e-15)  # Appendix B: surge decoupled
+    # decelerating thrust is never cut, not even above u_max
+    brake = tau.at[:, 0].set(-2e5)
+    assert np.all(np.asarray(p.acceleration(ETA, nu, brake))[:, 0] < 0)
+    np.testing.assert_array_equal(f.actuate(5.0, brake, ETA, nu, p), brake)
+    # outside the window nothing is cut
+    np.testing.assert_array_equal(f.actuate(9.0, tau, ETA, nu, p), tau)
+
+
+def test_smooth_surge_gate_is_within_log2_over_k_of_the_hard_one():
+    k = 50.0
+    hard = F.SurgeLimit(mask=[1, 1, 1], u_max=2.0, band=0.1)
+    soft = F.SurgeLimit(mask=[1, 1, 1], u_max=2.0, band=0.1, smooth=True, sharpness=k)
+    u = jnp.linspace(1.5, 2.5, 2001)
+    g, gk = np.asarray(hard.gate(u)), np.asarray(soft.gate(u))
+    assert np.abs(gk - g).max() <= math.log(2.0) / k + 1e-12
+    assert np.all(np.diff(gk) <= 1e-15) and gk[-1] < 1e-20  # falls monotonically (to roundoff) to ~0 above u_max
+    # the smooth variant cuts no decelerating thrust either (no spurious force at a <= 0)
+    nu = nu_of([1.95, 2.0, 2.05])
+    brake = TAU.at[:, 0].set(-2e5)
+    np.testing.assert_array_equal(soft.actuate(100.0, brake, ETA, nu, plant()), brake)
+
+
+# ------------------------------------------------------------------ windows and jump times
+def test_hard_window_edges_and_never():
+    f = F.LinkLoss(mask=[1.0], start=3.0, end=7.0)
+    w = [float(f.window(t)) for t in (2.999999, 3.0, 6.999999, 7.0)]
+    assert w == [0.0, 1.0, 1.0, 0.0]
+    never = F.LinkLoss(mask=[1.0], start=math.inf)
+    assert float(never.window(1e300)) == 0.0
+    forever = F.LinkLoss(mask=[1.0], start=0.0)  # end defaults to inf
+    assert float(forever.window(1e300)) == 1.0
+
+
+def test_smooth_window_edges_and_finite_derivatives_at_infinite_edges():
+    k = 4.0
+    f = F.EstimatorFreeze(mask=[1, 0, 0], start=10.0, smooth=True, sharpness=k)  # end = inf
+    assert float(f.window(10.0)) == pytest.approx(0.5, abs=1e-15)
+    assert float(f.window(11.0)) == pytest.approx(1.0 / (1.0 + math.exp(-k)), rel=1e-14)
+    assert float(eqx.tree_at(lambda x: x.start, f, jnp.inf).window(1e9)) == 0.0
+
+    def w(p, start=10.0, end=jnp.inf):
+        g = eqx.tree_at(lambda x: (x.start, x.end, x.sharpness), f, (jnp.asarray(start) + p[0], jnp.asarray(end) + p[1], p[2]))
+        return g.window(11.0)
+
+    p = jnp.array([0.0, 0.0, k])
+    s = 1.0 / (1.0 + math.exp(-k))
+    expected = np.array([-k * s * (1 - s), 0.0, 1.0 * s * (1 - s)])  # d/dstart, d/dend, d/dk
+    np.testing.assert_allclose(jax.jacfwd(w)(p), expected, rtol=1e-12)
+    np.testing.assert_allclose(jax.grad(w)(p), expected, rtol=1e-12)
+    # a fault that never starts: derivatives exactly 0, not NaN (k * inf)
+    np.testing.assert_array_equal(jax.jacfwd(lambda p: w(p, start=jnp.inf))(p), 0.0)
+
+
+def test_jump_times_are_the_finite_edges():
+    d = h1.design1()
+    chain = F.Faults((F.blackout([1, 0, 0], start=550.0, end=600.0), F.SurgeLimit([0, 1, 0], 2.0, start=20.0),
+                      F.LinkLoss([0, 1], start=math.inf)))
+    jt = np.asarray(eqx.tree_at(lambda x: x.faults, d, chain).jump_times)
+    assert {550.0, 600.0, 20.0} <= set(jt.tolist())
+    assert np.all(np.isfinite(jt))
+    assert np.sum(jt > -1e29) == len(np.asarray(d.schedule_times)) + 3  # inf edges map before any solve
+
+
+_vf = eqx.filter_jit(lambda d, t, y: d.vector_field(t, y))
+
+
+def test_inert_faults_give_exactly_the_healthy_vector_field():
+    d = h1.design1()
+    inert = F.Faults((
+        F.blackout([0, 0, 0], start=0.0),  # empty mask
+        F.Effectiveness([1, 1, 1], [0.3, 0.3, 0.3], start=math.inf),  # never starts
+        F.SurgeLimit([1, 1, 1], 0.1, start=math.inf),
+        F.ForceLimit([1, 1, 1], [1.0, 1.0, 1.0], start=math.inf, smooth=True),
+        F.LinkLoss([1, 1], start=math.inf),
+    ))
+    df = eqx.tree_at(lambda x: x.faults, d, inert)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        y = h1.random_state(rng, 3)
+        a, b = _vf(d, 100.0, y), _vf(df, 100.0, y)
+        for key in a:
+            np.testing.assert_array_equal(np.asarray(a[key]), np.asarray(b[key]), err_msg=key)
+
+
+def test_composition_order_of_the_chain():
+    """Half effectiveness then a 3e4 N surge limit: 4e4 -> 2e4 (the limit does not bind);
+    the limit first: 4e4 -> 3e4 -> 1.5e4 (it binds)."""
+    half = F.Effectiveness([0, 1, 0], [0.5, 0.5, 0.5])
+    clip = F.ForceLimit([0, 1, 0], [3e4, 1e9, 1e9])
+    a, lim_a = F.Faults((half, clip)).actuate_and_limits(0.0, TAU, ETA, NU, plant())
+    b, lim_b = F.Faults((clip, half)).actuate_and_limits(0.0, TAU, ETA, NU, plant())
+    assert float(a[1, 0]) == 2e4 and float(b[1, 0]) == 1.5e4
+    np.testing.assert_array_equal(lim_a, [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(lim_b, [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(F.NoFaults().actuate(0.0, TAU, ETA, NU, plant()), TAU)
+
+
+def test_sensed_composes_link_and_estimator_faults():
+    chain = F.Faults((F.LinkLoss([0, 1], start=2.0), F.EstimatorFreeze([0, 0, 1], start=1.0, end=3.0),
+                      F.EstimatorFreeze([1, 0, 0], start=2.5)))
+    s = chain.sensed(2.7, 2, 3)
+    np.testing.assert_array_equal(s.links, [1.0, 0.0])
+    np.testing.assert_array_equal(s.estimator, [0.0, 1.0, 0.0])
+    s = chain.sensed(1.5, 2, 3)
+    np.testing.assert_array_equal(s.links, [1.0, 1.0])
+    np.testing.assert_array_equal(s.estimator, [1.0, 1.0, 0.0])
+
+
+# ------------------------------------------------------------------ what the controller sees
+_control = eqx.filter_jit(lambda d, t, y, s: d.control(t, y, s))
+
+
+def test_estimator_freeze_zeroes_b_hat_dot_of_its_vessels_only():
+    d = h2.design2()
+    y = h2.random_state(np.random.default_rng(3))
+    healthy = F.Sensed(links=jnp.ones(2), estimator=jnp.ones(3))
+    frozen = F.Faults((F.EstimatorFreeze([0, 1, 0], start=5.0),)).sensed(6.0, d.n_links, 3)
+    a = np.asarray(_control(d, 6.0, y, healthy).derivative["b_hat"])
+    b = np.asarray(_control(d, 6.0, y, frozen).derivative["b_hat"])
+    assert np.all(np.abs(a[1]) > 0)
+    np.testing.assert_array_equal(b[1], 0.0)
+    np.testing.assert_array_equal(b[[0, 2]], a[[0, 2]])
+
+
+def test_link_loss_design1_removes_gamma_k_from_both_ends():
+    """Link 2 = (1, 3) down: alpha_i = -R_i^T b_i1 gamma_1(z_1) by hand (vessel 3 receives nothing),
+    and the closed loop is the one of the graph without that link (B and L1 without its column/block)."""
+    d = h1.design1()
+    lost = eqx.tree_at(lambda x: x.faults, d, F.Faults((F.LinkLoss([0, 1], start=0.0),)))
+    y = h1.random_state(np.random.default_rng(4), 3)
+    links = lost.faults.sensed(1.0, 2, 3).links
+    eta = y["eta"]
+    z = d.sync_errors(d.frp(eta, 1.0))
+    a, b = h1.POTENTIAL
+    gamma1 = np.array([a * z[0, 0], a * z[0, 1], b * z[0, 2]])
+    B = np.asarray(d.B)
+    expected = np.stack([-np.asarray(rotation(eta[i, 2])).T @ (B[i, 0] * gamma1) for i in range(3)])
+    alpha = np.asarray(d.synchronization_input(eta, z, links))
+    np.testing.assert_allclose(alpha, expected, rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(alpha[2], 0.0)
+    assert np.abs(alpha[0] - np.asarray(d.synchronization_input(eta, z))[0]).max() > 1.0  # vessel 1 lost a term
+
+    tree = eqx.tree_at(lambda x: (x.B, x.L1), d, (d.B[:, :1], d.L1[:3, :3]))
+    va, vb = _vf(lost, 1.0, y), _vf(tree, 1.0, y)
+    for key in va:
+        np.testing.assert_allclose(np.asarray(va[key]), np.asarray(vb[key]), rtol=1e-11, atol=1e-12, err_msg=key)
+
+
+def _design3_state(d, rng):
+    y = d.initial_state(h3.ETA0_D31 + rng.normal(0, 5, (3, 3)) * [1, 1, 0.05], rng.normal(0, 1, (3, 3)) * [1, 0.3, 0.01],
+                        h3.THETA0_D31, h3.ZETA0_D31, omega_zeta0=rng.normal(0, 1e-3, 3))
+    return y
+
+
+def test_link_loss_design3_removes_the_vessel_from_the_frame_update():
+    """Vessel 3's link to the frame down: the frame update (|z_1|_L^2, V_3^zeta, zeta_dot,
+    omega_zeta_dot, theta_dot) is the one of the formation of vessels 1 and 2 alone."""
+    full = h3.design3()
+    pair = h3.design3(formation=h3.FORMATION_D31[:2])
+    lost = eqx.tree_at(lambda x: x.faults, full, F.Faults((F.LinkLoss([0, 0, 1], start=0.0),)))
+    y = _design3_state(full, np.random.default_rng(6))
+    y2 = {k: (v[:2] if k in ("eta", "nu") else v) for k, v in y.items()}
+    t = 3.0
+    links = lost.faults.sensed(t, 3, 3).links
+    grad = eqx.filter_jit(lambda d, y, links: d.V3_gradient(y["zeta"], y["eta"], y["nu"], y["theta"], t, None, links))
+    g_lost = np.asarray(grad(full, y, links))
+    g_pair = np.asarray(grad(pair, y2, jnp.ones(2)))
+    g_full = np.asarray(grad(full, y, jnp.ones(3)))
+    np.testing.assert_allclose(g_lost, g_pair, rtol=1e-10, atol=1e-12 * np.abs(g_pair).max())
+    assert np.abs(g_full - g_pair).max() > 1e-3 * np.abs(g_pair).max()  # vessel 3's terms were there
+    va, vb = _vf(lost, t, y), _vf(pair, t, y2)
+    for key in ("zeta", "omega_zeta", "theta"):
+        np.testing.assert_allclose(np.asarray(va[key]), np.asarray(vb[key]), rtol=1e-10, atol=1e-14, err_msg=key)
+    np.testing.assert_allclose(np.asarray(va["nu"][:2]), np.asarray(vb["nu"]), rtol=1e-10, atol=1e-14)
+
+
+# ------------------------------------------------------------------ Design 1 in the Earth frame (Appendix D)
+def test_earth_frame_equals_body_frame_for_diagonal_a_a_b():
+    body = h1.design1()  # K_d = 1e4 diag(6.5, 6.5, 1300)
+    earth = dataclasses.replace(body, damping_frame="earth")
+    rng = np.random.default_rng(8)
+    for _ in range(3):
+        y = h1.random_state(rng, 3)
+        a, b = _vf(body, 50.0, y), _vf(earth, 50.0, y)
+        for key in a:
+            np.testing.assert_allclose(np.asarray(a[key]), np.asarray(b[key]), rtol=1e-12, atol=1e-14, err_msg=key)
+
+
+def test_earth_frame_for_a_general_K_d_is_R_transpose_K_d_R_on_zeta():
+    """With J_i = M_i df_2i/dnu_i, (3.60) gives (M_i - J_i) nu_dot_i = tau0_i - (C + D) nu_i, and the two
+    forms differ in tau0_i by -(R_i^T K_di R_i - K_di) zeta_i: so (M - J)(nu_dot_earth - nu_dot_body) equals it."""
+    rng = np.random.default_rng(9)
+    K = np.stack([h1.random_spd(rng, [6.5e4, 6.5e4, 1.3e7]) for _ in range(3)])
+    body = h1.design1(K_d=K)
+    earth = dataclasses.replace(body, damping_frame="earth")
+    y = h1.random_state(rng, 3)
+    t = 50.0
+    ev = eqx.filter_jit(lambda d, t, y: d.evaluate(t, y))(body, t, y)
+    dn = np.asarray(_vf(earth, t, y)["nu"] - _vf(body, t, y)["nu"])
+    eta, nu = y["eta"], y["nu"]
+    for i in range(3):
+        Ri = np.asarray(rotation(eta[i, 2]))
+        M = np.asarray(body.vessels.M[i])
+        J = M @ np.asarray(jax.jacfwd(lambda n: body.f2(eta[i], n, ev["v_d"], jnp.asarray(t), i))(nu[i]))
+        d_tau0 = -(Ri.T @ K[i] @ Ri - K[i]) @ np.asarray(ev["zeta"][i])
+        np.testing.assert_allclose((M - J) @ dn[i], d_tau0, rtol=1e-8, atol=1e-8 * np.abs(d_tau0).max())
+        assert np.abs(d_tau0).max() > 1.0  # the forms really differ here
+    np.testing.assert_allclose(earth.damping_gains(eta)[1], np.asarray(rotation(eta[1, 2])).T @ K[1] @ np.asarray(rotation(eta[1, 2])), rtol=1e-12)
