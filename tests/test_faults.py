@@ -304,3 +304,121 @@ def test_earth_frame_for_a_general_K_d_is_R_transpose_K_d_R_on_zeta():
         np.testing.assert_allclose((M - J) @ dn[i], d_tau0, rtol=1e-8, atol=1e-8 * np.abs(d_tau0).max())
         assert np.abs(d_tau0).max() > 1.0  # the forms really differ here
     np.testing.assert_allclose(earth.damping_gains(eta)[1], np.asarray(rotation(eta[1, 2])).T @ K[1] @ np.asarray(rotation(eta[1, 2])), rtol=1e-12)
+
+
+# ------------------------------------------------------------------ along solves: one batch, and one by one
+TS = jnp.linspace(0.0, 60.0, 241)
+SETTINGS = simulate.SolverSettings(rtol=1e-9, atol=1e-9)
+T_BLACKOUT, U_MAX, BAND = 10.0, 1.0, 0.02  # D1-1's vessels 1 and 3 reach ~1.2 m/s at 10 s when healthy
+
+
+def two_faults(blackout_mask, blackout_start, surge_mask, surge_start):
+    """One fixed chain structure for every scenario of the batch: a blackout and a surge limit."""
+    return F.Faults((F.blackout(blackout_mask, start=blackout_start),
+                     F.SurgeLimit(surge_mask, U_MAX, band=BAND, start=surge_start)))
+
+
+SCENARIOS = {
+    "healthy": two_faults([0, 0, 0], math.inf, [0, 0, 0], math.inf),
+    "blackout": two_faults([1, 0, 0], T_BLACKOUT, [0, 0, 0], math.inf),
+    "surge": two_faults([0, 0, 0], math.inf, [1, 1, 1], 0.0),
+}
+_solve = eqx.filter_jit(simulate.solve)
+_solve_batch = eqx.filter_jit(eqx.filter_vmap(simulate.solve, in_axes=(0, None, None, None)))
+
+
+def stack(trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+@pytest.fixture(scope="module")
+def solves():
+    base = h1.design1()
+    y0 = h1.d11_state(base)
+    designs = {k: eqx.tree_at(lambda d: d.faults, base, ch) for k, ch in SCENARIOS.items()}
+    single = {k: _solve(d, y0, TS, SETTINGS) for k, d in designs.items()}
+    batch = _solve_batch(stack(list(designs.values())), y0, TS, SETTINGS)
+    return designs, single, batch
+
+
+def test_batch_mixing_failing_and_healthy_scenarios_equals_one_by_one(solves):
+    designs, single, batch = solves
+    assert np.asarray(batch.success).tolist() == [True, True, True]
+    for i, k in enumerate(designs):
+        for key in ("eta", "nu", "theta"):
+            a, b = np.asarray(batch.ys[key][i]), np.asarray(single[k].ys[key])
+            assert np.abs(a - b).max() <= 1e-6 * (np.abs(b).max() + 1e-12), (k, key)
+    # the faults really change the runs (a mixed-up batch would be O(1) off)
+    d_blackout = np.abs(np.asarray(single["blackout"].ys["eta"] - single["healthy"].ys["eta"]))[:, 0, :2].max()
+    d_surge = np.abs(np.asarray(single["surge"].ys["eta"] - single["healthy"].ys["eta"]))[:, :, :2].max()
+    assert d_blackout > 5.0 and d_surge > 1.0
+
+
+def kinetic_energy(M, nu):
+    return 0.5 * np.einsum("ti,ij,tj->t", nu, M, nu)
+
+
+def test_blackout_kinetic_energy_never_rises(solves):
+    """From the blackout on, tau_1 = 0 and b = 0: d/dt 1/2 nu^T M nu = -nu^T (C + D) nu = -nu^T D(nu) nu <= 0."""
+    designs, single, _ = solves
+    d, tr = designs["blackout"], single["blackout"]
+    ts = np.asarray(tr.ts)
+    nu1 = np.asarray(tr.ys["nu"][:, 0])
+    M = np.asarray(d.vessels.M[0])
+    ke = kinetic_energy(M, nu1)
+    after = ts >= T_BLACKOUT
+    assert ke[after][0] > 1e5  # ~1.2 m/s of a 2.75e5 kg vessel: the blackout hits a moving vessel
+    assert np.all(np.diff(ke[after]) <= 1e-9 * ke[after][0])
+    assert ke[-1] < 0.5 * ke[after][0]  # and it dissipates
+    assert np.any(np.diff(ke[~after]) > 0)  # before, the controller did add energy
+    # the rate itself at a few saved states: nu^T M nu_dot = -nu^T D(nu) nu
+    V = vessel.Vessel(*[np.asarray(getattr(d.vessels, f)[0]) for f in ("M", "D_L", "D_u", "D_v", "D_r")])
+    for k in np.nonzero(after)[0][::60]:
+        y = jax.tree_util.tree_map(lambda x: x[k], tr.ys)
+        nu_dot = np.asarray(_vf(d, ts[k], y)["nu"][0])
+        rate = nu1[k] @ M @ nu_dot
+        dissipation = nu1[k] @ np.asarray(V.damping(nu1[k])) @ nu1[k]
+        assert rate == pytest.approx(-dissipation, rel=1e-9)
+
+
+def test_surge_speed_never_exceeds_u_max(solves):
+    _, single, _ = solves
+    u = np.asarray(single["surge"].ys["nu"][:, :, 0])
+    u_healthy = np.asarray(single["healthy"].ys["nu"][:, :, 0])
+    assert u_healthy.max() > U_MAX + 0.1  # without the limit the vessels go faster
+    assert u.max() <= U_MAX + 1e-6
+    assert u.max() >= U_MAX - BAND  # the limit binds: the vessels reach the governor band
+
+
+# ------------------------------------------------------------------ a gradient through a smooth limit
+GRAD_TS = jnp.linspace(0.0, 20.0, 41)
+GRAD_SETTINGS = simulate.SolverSettings(rtol=1e-10, atol=1e-10)
+
+
+def _cost_of(p):
+    """J(u_max, start, k) = sum_i |p_i(20 s) - p_i(0)|^2 of D1-1 under a smooth surge limit on vessels 1 and 3."""
+    base = h1.design1()
+    y0 = h1.d11_state(base)
+    f = F.SurgeLimit(jnp.array([1.0, 0.0, 1.0]), p[0], band=0.05, start=p[1], smooth=True, sharpness=p[2])
+    d = eqx.tree_at(lambda x: x.faults, base, F.Faults((f,)))
+    import diffrax
+
+    tr = simulate.solve(d, y0, GRAD_TS, GRAD_SETTINGS, adjoint=diffrax.ForwardMode())
+    travel = tr.ys["eta"][-1, :, :2] - tr.ys["eta"][0, :, :2]
+    return jnp.sum(travel**2)
+
+
+@pytest.mark.slow
+def test_gradient_through_a_smooth_surge_limit_matches_central_differences():
+    p0 = jnp.array([1.0, 2.0, 20.0])  # u_max [m/s], start [s], sharpness
+    jac = np.asarray(eqx.filter_jit(jax.jacfwd(_cost_of))(p0))
+    J = eqx.filter_jit(_cost_of)
+    # FD steps: for `start` the solver's ~1e-8 relative error in J, divided by 2h, is the noise
+    # (measured: h = 1e-3 s gives 0.9722, 3e-3 s 0.9758, 1e-2 s 0.9786, h^2-extrapolated 0.9755;
+    # forward mode 0.9751), hence h = 3e-3 s and 2e-3 relative there.
+    steps = np.array([1e-4, 3e-3, 1e-2])
+    fd = np.array([(float(J(p0.at[i].add(h))) - float(J(p0.at[i].add(-h)))) / (2 * h) for i, h in enumerate(steps)])
+    assert np.all(np.isfinite(jac))
+    np.testing.assert_allclose(jac, fd, rtol=np.array([1e-4, 2e-3, 1e-3]))
+    assert jac[0] > 0  # a higher speed limit lets the vessels travel further
+    assert jac[1] > 0.5  # a later onset lets them travel further; before the jump-time fix AD gave 9.37
