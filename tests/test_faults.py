@@ -419,6 +419,7 @@ def test_gradient_through_a_smooth_surge_limit_matches_central_differences():
     steps = np.array([1e-4, 3e-3, 1e-2])
     fd = np.array([(float(J(p0.at[i].add(h))) - float(J(p0.at[i].add(-h)))) / (2 * h) for i, h in enumerate(steps)])
     assert np.all(np.isfinite(jac))
-    np.testing.assert_allclose(jac, fd, rtol=np.array([1e-4, 2e-3, 1e-3]))
+    for i, rtol in enumerate((1e-4, 2e-3, 1e-3)):
+        assert jac[i] == pytest.approx(fd[i], rel=rtol), (i, jac, fd)
     assert jac[0] > 0  # a higher speed limit lets the vessels travel further
     assert jac[1] > 0.5  # a later onset lets them travel further; before the jump-time fix AD gave 9.37
