@@ -250,6 +250,7 @@ def _design3_state(d, rng):
     return y
 
 
+@pytest.mark.slow
 def test_link_loss_design3_removes_the_vessel_from_the_frame_update():
     """Vessel 3's link to the frame down: the frame update (|z_1|_L^2, V_3^zeta, zeta_dot,
     omega_zeta_dot, theta_dot) is the one of the formation of vessels 1 and 2 alone."""
@@ -341,6 +342,7 @@ def solves():
     return designs, single, batch
 
 
+@pytest.mark.slow
 def test_batch_mixing_failing_and_healthy_scenarios_equals_one_by_one(solves):
     designs, single, batch = solves
     assert np.asarray(batch.success).tolist() == [True, True, True]
@@ -358,6 +360,7 @@ def kinetic_energy(M, nu):
     return 0.5 * np.einsum("ti,ij,tj->t", nu, M, nu)
 
 
+@pytest.mark.slow
 def test_blackout_kinetic_energy_never_rises(solves):
     """From the blackout on, tau_1 = 0 and b = 0: d/dt 1/2 nu^T M nu = -nu^T (C + D) nu = -nu^T D(nu) nu <= 0."""
     designs, single, _ = solves
@@ -381,6 +384,7 @@ def test_blackout_kinetic_energy_never_rises(solves):
         assert rate == pytest.approx(-dissipation, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_surge_speed_never_exceeds_u_max(solves):
     _, single, _ = solves
     u = np.asarray(single["surge"].ys["nu"][:, :, 0])
@@ -423,3 +427,189 @@ def test_gradient_through_a_smooth_surge_limit_matches_central_differences():
         assert jac[i] == pytest.approx(fd[i], rel=rtol), (i, jac, fd)
     assert jac[0] > 0  # a higher speed limit lets the vessels travel further
     assert jac[1] > 0.5  # a later onset lets them travel further; before the jump-time fix AD gave 9.37
+
+
+# ------------------------------------------------------------------ bad [[faults]] configs on the CLI
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+D1 = (CONFIGS / "design1_case1.toml").read_text()
+
+BAD_FAULTS = [
+    ("unknown kind", 'kind = "explosion"\nvessels = [1]', "faults[0].kind = 'explosion' is not valid; expected one of 'blackout'"),
+    ("no such vessel", 'kind = "blackout"\nvessels = [4]', "faults[0].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
+    ("end before start", 'kind = "blackout"\nvessels = [1]\nstart = 600.0\nend = 500.0',
+     "faults[0].end = 500 is not after start = 600; a fault window needs end > start"),
+    ("delta above 1", 'kind = "effectiveness"\nvessels = [1]\ndelta = [1.0, 1.5, 1.0]',
+     "faults[0].delta = [1.0, 1.5, 1.0] must lie in [0, 1]"),
+    ("delta below 0", 'kind = "effectiveness"\nvessels = [1]\ndelta = -0.1', "faults[0].delta = [-0.1, -0.1, -0.1] must lie in [0, 1]"),
+    ("u_max zero", 'kind = "surge_limit"\nvessels = [1]\nu_max = 0.0', "faults[0].u_max = 0.0 must be positive (> 0)"),
+    ("u_max negative", 'kind = "surge_limit"\nvessels = [1]\nu_max = -2.0', "faults[0].u_max = -2.0 must be positive (> 0)"),
+    ("link not in graph", 'kind = "link_loss"\nlinks = [[2, 3]]', "faults[0].links: [2, 3] is not a link of the graph; its links are [[1, 2], [1, 3]]"),
+    ("freeze on design 1", 'kind = "estimator_freeze"\nvessels = [1]', "faults[0].kind = 'estimator_freeze' needs Design 2"),
+    ("tau_max zero", 'kind = "force_limit"\nvessels = [1]\ntau_max = [1e5, 0, 1e7]', "faults[0].tau_max = [100000.0, 0.0, 10000000.0] must be positive"),
+    ("key of another kind", 'kind = "blackout"\nvessels = [1]\nu_max = 2.0', "faults[0].u_max is not a known key"),
+]
+
+
+@pytest.mark.parametrize("name,table,message", BAD_FAULTS, ids=[b[0] for b in BAD_FAULTS])
+def test_bad_fault_config_gets_one_sentence_and_exit_code_2(tmp_path, capsys, name, table, message):
+    from formation_jax.cli import main
+
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(D1 + "\n[[faults]]\n" + table + "\n")
+    assert main(["validate", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("formation-jax: error: ") and message in err, err
+    assert len(err.splitlines()) == 1
+    if name == "end before start":  # `run` too, and nothing is written
+        out = tmp_path / "out"
+        assert main(["run", str(cfg), "--out", str(out), "--quiet"]) == 2
+        assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
+
+
+def test_fault_config_builds_the_chain_in_order_and_accepts_never(tmp_path, capsys):
+    from formation_jax.cases import scenario_from_text
+
+    text = D1 + """
+[[faults]]
+kind = "effectiveness"
+vessels = [2]
+delta = [0.5, 1.0, 1.0]
+start = 100.0
+end = 200.0
+[[faults]]
+kind = "surge_limit"
+vessels = [1, 3]
+u_max = 2.5
+smooth = true
+[[faults]]
+kind = "link_loss"
+links = [[3, 1]]
+start = inf
+[[faults]]
+kind = "blackout"
+vessels = []
+start = "never"
+"""
+    chain = scenario_from_text(text).design.faults.items
+    assert [type(f).__name__ for f in chain] == ["Effectiveness", "SurgeLimit", "LinkLoss", "Effectiveness"]
+    np.testing.assert_array_equal(chain[0].mask, [0, 1, 0])
+    np.testing.assert_array_equal(chain[0].delta, [0.5, 1.0, 1.0])
+    assert (float(chain[0].start), float(chain[0].end)) == (100.0, 200.0)
+    assert chain[1].smooth and float(chain[1].u_max) == 2.5 and float(chain[1].band) == 0.02
+    np.testing.assert_array_equal(chain[1].mask, [1, 0, 1])
+    np.testing.assert_array_equal(chain[2].mask, [0, 1])  # [3, 1] is link 2 = (1, 3), either order
+    assert math.isinf(float(chain[2].start)) and math.isinf(float(chain[3].start))
+    np.testing.assert_array_equal(chain[3].delta, 0.0)
+
+
+# ------------------------------------------------------------------ safety metrics by hand
+def synthetic():
+    """8 output times, 1 s apart, of a 3-vessel run."""
+    ts = jnp.arange(8.0)
+    obs = Observation(
+        min_distance=jnp.array([50.0, 40.0, 30.0, 12.0, 8.0, 9.0, 20.0, 30.0]),
+        pair=jnp.array([[0, 1], [0, 1], [1, 2], [1, 2], [0, 2], [0, 2], [0, 1], [0, 1]], dtype=jnp.int32),
+        formation_error=jnp.array([9.0, 4.0, 3.0, 6.0, 2.0, 0.2, 0.05, 0.01]),
+        path_error=jnp.array([7.0, 1.0, 0.5, 2.5, 1.0, 1.0, 1.0, 1.0]),
+        path_following=jnp.array([0.0, 0.1, 0.3, 0.6, 0.2, 0.1, 0.1, 0.1]),
+        effort=jnp.arange(8.0),
+        at_limit=jnp.array([0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0]),
+    )
+    return ts, obs
+
+
+def test_safety_summary_by_hand():
+    """A blackout on vessel 2 in [2, 4) s: t_fault = 2, t_ref = 4."""
+    ts, obs = synthetic()
+    faults = F.Faults((F.blackout([0, 1, 0], start=2.0, end=4.0),))
+    s = metrics.summarize(ts, obs, faults, safety_distance=10.0, coordination_threshold=0.1).as_dict()
+    assert s["min_distance"] == 8.0 and s["min_distance_time"] == 4.0 and s["min_distance_pair"] == [1, 3]
+    assert s["collision"] is True
+    assert s["peak_formation_error_after_fault"] == 6.0  # the 9 at t = 0 is before the fault
+    assert s["peak_path_error_after_fault"] == 2.5  # the 7 at t = 0 too
+    # from t_ref = 4 s: |z| = 2, 0.2 (>= 0.1), then 0.05, 0.01: settled from t = 6 s, 2 s after the fault's end
+    assert s["recoordination_time"] == 2.0
+    assert s["path_following_entered"] is True  # 0.6 at t = 3
+    assert s["control_effort"] == 24.5  # trapezoid of 0, 1, ..., 7 over 1-s steps
+    assert s["time_at_limit"] == 3.0  # on at 2, 3, 4 s: 0.5 + 1 + 1 + 0.5
+    assert metrics.summarize(ts, obs, faults, safety_distance=5.0).as_dict()["collision"] is False
+
+
+def test_safety_summary_edge_cases_by_hand():
+    ts, obs = synthetic()
+    # no fault: the window starts at `after` (3 s); recoordination counted from there: settled from 6 s
+    s = metrics.summarize(ts, obs, F.NoFaults(), after=3.0).as_dict()
+    assert s["peak_formation_error_after_fault"] == 6.0 and s["peak_path_error_after_fault"] == 2.5
+    assert s["recoordination_time"] == 3.0
+    s = metrics.summarize(ts, obs, F.NoFaults()).as_dict()  # default: the whole run
+    assert s["peak_formation_error_after_fault"] == 9.0 and s["recoordination_time"] == 6.0
+    # a permanent fault from 4.5 s: t_ref = t_fault = 4.5; already 0.2 >= 0.1 at 5 s -> settled from 6 s
+    s = metrics.summarize(ts, obs, F.Faults((F.blackout([0, 1, 0], start=4.5),))).as_dict()
+    assert s["recoordination_time"] == 1.5 and s["peak_formation_error_after_fault"] == 0.2
+    # never settles: above the threshold at the last output time
+    never = eqx.tree_at(lambda o: o.formation_error, obs, obs.formation_error.at[-1].set(0.5))
+    assert math.isinf(metrics.summarize(ts, never, F.NoFaults()).as_dict()["recoordination_time"])
+    # a fault that has not ended by the end of the run: not re-coordinated within it
+    late = F.Faults((F.blackout([0, 1, 0], start=2.0, end=50.0),))
+    assert math.isinf(metrics.summarize(ts, obs, late).as_dict()["recoordination_time"])
+    # settled already at the end of the fault: 0
+    early = F.Faults((F.blackout([0, 1, 0], start=1.0, end=6.0),))
+    assert metrics.summarize(ts, obs, early).as_dict()["recoordination_time"] == 0.0
+    # an inert fault (empty mask) counts as none
+    inert = F.Faults((F.blackout([0, 0, 0], start=2.0, end=4.0),))
+    assert metrics.summarize(ts, obs, inert).as_dict() == metrics.summarize(ts, obs, F.NoFaults()).as_dict()
+    # below 0.5 everywhere: the path-following phase was not entered
+    pf = eqx.tree_at(lambda o: o.path_following, obs, jnp.full(8, 0.49))
+    assert metrics.summarize(ts, pf, F.NoFaults()).as_dict()["path_following_entered"] is False
+
+
+def test_safety_summary_is_pure_jax_and_batches():
+    ts, obs = synthetic()
+    obs2 = eqx.tree_at(lambda o: o.min_distance, obs, obs.min_distance.at[1].set(3.0))
+    batch = stack([obs, obs2])
+    chains = stack([F.Faults((F.blackout([0, 1, 0], start=2.0, end=4.0),)), F.Faults((F.blackout([0, 0, 0], start=2.0, end=4.0),))])
+    s = eqx.filter_jit(jax.vmap(lambda o, f: metrics.summarize(ts, o, f)))(batch, chains)
+    np.testing.assert_array_equal(s.min_distance, [8.0, 3.0])
+    np.testing.assert_array_equal(s.min_distance_time, [4.0, 1.0])
+    np.testing.assert_array_equal(s.min_distance_pair, [[1, 3], [1, 2]])
+    np.testing.assert_array_equal(s.recoordination_time, [2.0, 6.0])  # the second chain is inert
+
+
+# ------------------------------------------------------------------ one implementation of the safety metrics
+FAULTY_D1 = D1.replace("t_final = 1000.0", "t_final = 40.0").replace("dt_save = 1.0", "dt_save = 0.5") + """
+[[faults]]
+kind = "surge_limit"
+vessels = [1, 2, 3]
+u_max = 1.0
+[[faults]]
+kind = "blackout"
+vessels = [1]
+start = 10.0
+end = 25.0
+"""
+
+
+@pytest.mark.slow
+def test_pipeline_safety_metrics_equal_the_reduction_inside_solve_summary():
+    from formation_jax import pipeline
+    from formation_jax.cases import scenario_from_text
+
+    sc = scenario_from_text(FAULTY_D1)
+    traj = simulate.simulate(sc.design, sc.y0, sc.ts, sc.settings)
+    report = pipeline.safety_metrics(sc, traj)
+    opts = sc.options
+    rs = eqx.filter_jit(simulate.solve_summary)(sc.design, sc.y0, sc.ts, sc.settings, opts["safety_distance"],
+                                                opts["coordination_threshold"])
+    batch = rs.summary.as_dict()
+    assert bool(rs.success) and set(report) == set(metrics.SUMMARY_FIELDS)
+    for key, value in report.items():
+        assert batch[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    # and the numbers are those of the saved trajectory: an independent NumPy minimum distance
+    p = np.asarray(traj.ys["eta"])[:, :, :2]
+    d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1) + np.where(np.eye(3, dtype=bool), np.inf, 0.0)
+    k = np.argmin(d.min(axis=(1, 2)))
+    assert report["min_distance"] == pytest.approx(d.min(), rel=1e-12)
+    assert report["min_distance_time"] == float(np.asarray(traj.ts)[k])
+    assert sorted(report["min_distance_pair"]) == sorted((np.array(np.unravel_index(np.argmin(d[k]), (3, 3))) + 1).tolist())
+    assert report["time_at_limit"] > 1.0 and report["control_effort"] > 0.0  # the surge limit bound for a while
+    assert report["peak_formation_error_after_fault"] > 0.0
