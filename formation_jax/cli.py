@@ -4,6 +4,7 @@
     formation-jax reproduce --out DIR       every thesis case in configs/ + DIR/summary.md
     formation-jax validate CONFIG...        check configs only
     formation-jax stiffness CONFIG          eigenvalues of the closed-loop Jacobian along the run
+    formation-jax animate RUN_DIR           RUN_DIR/animation.gif (+ .mp4 where ffmpeg exists)
 
 Exit codes: 0 success, 1 a solve failed, 2 bad input (one sentence, no traceback,
 nothing written).
@@ -59,7 +60,32 @@ def cmd_run(args):
     s = res.metrics["solver"]
     print(f"{sc.case}: {s['steps']} steps ({s['rejected_steps']} rejected), {s['wall_time_s']:.2f} s wall (incl. compile)")
     print(f"wrote {args.out}/trajectory.nc, metrics.json" + (f" and {len(files)} figures" if files else ""))
+    if getattr(args, "animate", False):
+        _animate(args.out)
     return EXIT_OK
+
+
+def _animate(run_dir, out=None, fps=10, stride=None):
+    from .animation import animate
+
+    for f in animate(run_dir, out=out, fps=fps, stride=stride):
+        print(f"wrote {f}")
+
+
+def cmd_animate(args):
+    _animate(args.run_dir, args.out, args.fps, args.stride)
+    return EXIT_OK
+
+
+def add_animate_parsers(sub, run_parser):
+    """`animate RUN_DIR` and `run --animate` (kept in one place)."""
+    run_parser.add_argument("--animate", action="store_true", help="also write animation.gif (+ .mp4) into --out")
+    a = sub.add_parser("animate", help="GIF (and MP4 where ffmpeg exists) of a run folder")
+    a.add_argument("run_dir", help="a folder written by `formation-jax run`")
+    a.add_argument("--out", help="GIF file (default RUN_DIR/animation.gif); the MP4 goes beside it")
+    a.add_argument("--fps", type=int, default=10, help="frames per second (default 10)")
+    a.add_argument("--stride", type=int, help="draw every K-th saved time (default: at most 200 frames)")
+    a.set_defaults(fn=cmd_animate)
 
 
 def cmd_reproduce(args):
@@ -132,6 +158,7 @@ def build_parser():
     s.add_argument("--samples", type=int, default=12)
     s.add_argument("--json", help="also write the report as JSON")
     s.set_defaults(fn=cmd_stiffness)
+    add_animate_parsers(sub, r)
     return p
 
 
