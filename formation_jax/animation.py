@@ -92,7 +92,7 @@ def frames_of(ds, scenario) -> RunFrames:
     """The drawable arrays of a run Dataset and its Scenario."""
     eta = ds.eta.values
     T, r, _ = eta.shape
-    if "zeta" in ds:
+    if scenario.design_name == "design3":  # (Design 1's "zeta" is the velocity error zeta_i (3.8))
         frame, label = ds.zeta.values, "formation frame zeta"
     elif "x0" in ds:
         x0 = ds.x0.values

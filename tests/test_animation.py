@@ -165,3 +165,21 @@ def test_run_animate_end_to_end(tmp_path):
     data = A.load_run(out)
     np.testing.assert_array_equal(np.nonzero(data.failed.any(axis=1))[0], np.arange(10, 21))
     assert data.failed[:, 1].sum() == 11 and not data.failed[:, [0, 2]].any()
+
+
+def test_design3_frame_is_zeta_and_a_lost_vessel_link_is_marked():
+    from formation_jax.cases import scenario_from_text
+
+    text = (CONFIGS / "design3_case1.toml").read_text() + '\n[[faults]]\nkind = "link_loss"\nvessels = [3]\nstart = 4.0\n'
+    sc = scenario_from_text(text)
+    ds = synthetic_dataset()
+    zeta = np.column_stack([np.arange(T) * 1.5, np.full(T, 3.0), np.full(T, -0.2)])
+    ds["zeta"] = (("time", "dof"), zeta)
+    ds["path_point"] = ds["p_d"]
+    ds = ds.drop_vars(["x0", "p_d"])
+    data = A.frames_of(ds, sc)
+    assert data.frame_label == "formation frame zeta"
+    np.testing.assert_array_equal(data.frame, zeta)
+    np.testing.assert_array_equal(data.p_d, ds.path_point.values)
+    np.testing.assert_array_equal(np.nonzero(data.failed[:, 2])[0], np.arange(4, T))
+    assert data.fault_names[4][2] == "link lost" and not data.failed[:, :2].any()
