@@ -356,6 +356,28 @@ def test_batch_mixing_failing_and_healthy_scenarios_equals_one_by_one(solves):
     assert d_blackout > 5.0 and d_surge > 1.0
 
 
+_summary_batch = eqx.filter_jit(eqx.filter_vmap(simulate.solve_summary, in_axes=(0, None, None, None)))
+
+
+@pytest.mark.slow
+def test_batched_safety_summaries_equal_those_of_the_single_solves(solves):
+    """One compiled solve_summary over the mixed batch: each scenario's SafetySummary equals
+    metrics.summarize of its own single solve's observations."""
+    designs, single, _ = solves
+    out = _summary_batch(stack(list(designs.values())), h1.d11_state(designs["healthy"]), TS, SETTINGS)
+    assert np.asarray(out.success).tolist() == [True, True, True]
+    per = {}
+    for i, (k, d) in enumerate(designs.items()):
+        ref = metrics.summarize(TS, simulate.observations(d, single[k]), d.faults).as_dict()
+        got = jax.tree_util.tree_map(lambda x: x[i], out.summary).as_dict()
+        for key in ref:
+            assert got[key] == pytest.approx(ref[key], rel=1e-6, abs=1e-9), (k, key)
+        per[k] = got
+    assert per["healthy"]["time_at_limit"] == 0.0 and per["blackout"]["time_at_limit"] == 0.0
+    assert per["surge"]["time_at_limit"] > 5.0  # the limit binds for a while
+    assert per["blackout"]["control_effort"] != pytest.approx(per["healthy"]["control_effort"], rel=1e-3)
+
+
 def kinetic_energy(M, nu):
     return 0.5 * np.einsum("ti,ij,tj->t", nu, M, nu)
 
