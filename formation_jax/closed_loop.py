@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Float
 
 from .faults import Plant
 
@@ -47,14 +47,16 @@ class Control(eqx.Module):
 class Observation(eqx.Module):
     """The closed loop at one time, as a batch keeps it (all scalars).
 
-    min_distance: smallest distance between two vessels [m]; pair: which (0-based i < j)
+    min_distance: smallest distance between two vessels [m]; pair: which (0-based i < j),
+        stored as floats (exact small integers): diffrax pre-fills SaveAt(fn=...) buffers
+        with inf, which an integer buffer cannot hold (a RuntimeWarning on every solve)
     formation_error, path_error, path_following: as in `Control`
     effort: sum_i |tau_i|^2 of the applied forces
     at_limit: 1 if a surge or force limit binds on any vessel, else 0
     """
 
     min_distance: Float[Array, ""]
-    pair: Int[Array, " 2"]
+    pair: Float[Array, " 2"]
     formation_error: Float[Array, ""]
     path_error: Float[Array, ""]
     path_following: Float[Array, ""]
@@ -114,7 +116,7 @@ def observe(design, t, y) -> Observation:
     d, pair = pairwise_min_distance(y["eta"][:, :2])
     return Observation(
         min_distance=d,
-        pair=pair,
+        pair=pair.astype(d.dtype),
         formation_error=control.formation_error,
         path_error=control.path_error,
         path_following=control.path_following,

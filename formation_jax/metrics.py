@@ -93,7 +93,7 @@ def summarize(ts, obs, faults, safety_distance=10.0, coordination_threshold=0.1,
     return SafetySummary(
         min_distance=dmin,
         min_distance_time=ts[k],
-        min_distance_pair=obs.pair[k] + 1,
+        min_distance_pair=(obs.pair[k] + 1).astype(jnp.int32),
         collision=dmin < safety_distance,
         peak_formation_error_after_fault=jnp.max(jnp.where(window, obs.formation_error, -jnp.inf)),
         peak_path_error_after_fault=jnp.max(jnp.where(window, obs.path_error, -jnp.inf)),

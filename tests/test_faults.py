@@ -530,7 +530,7 @@ def synthetic():
     ts = jnp.arange(8.0)
     obs = Observation(
         min_distance=jnp.array([50.0, 40.0, 30.0, 12.0, 8.0, 9.0, 20.0, 30.0]),
-        pair=jnp.array([[0, 1], [0, 1], [1, 2], [1, 2], [0, 2], [0, 2], [0, 1], [0, 1]], dtype=jnp.int32),
+        pair=jnp.array([[0, 1], [0, 1], [1, 2], [1, 2], [0, 2], [0, 2], [0, 1], [0, 1]], dtype=float),
         formation_error=jnp.array([9.0, 4.0, 3.0, 6.0, 2.0, 0.2, 0.05, 0.01]),
         path_error=jnp.array([7.0, 1.0, 0.5, 2.5, 1.0, 1.0, 1.0, 1.0]),
         path_following=jnp.array([0.0, 0.1, 0.3, 0.6, 0.2, 0.1, 0.1, 0.1]),
