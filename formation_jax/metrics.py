@@ -7,23 +7,28 @@ solve of a batch or after a single run alike. Definitions (docs/faults.md, "Safe
 metrics"):
 
     min_distance                       min over the output times of the smallest distance
-                                       between two vessels [m], with its time and pair (1-based)
+                                       between two vessels [m], with its time (the first on a
+                                       tie) and pair (1-based, i < j)
     collision                          min_distance < safety_distance
     peak_formation_error_after_fault   max of the formation error (|z|_inf; Design 3 |z_1|_inf)
-                                       over t >= t_fault
+                                       over the output times t >= t_fault (-inf if there is none)
     peak_path_error_after_fault        max of the path error (|q|_inf; Design 3 max(|e|, |s|))
-                                       over t >= t_fault
-    recoordination_time                time from t_ref until the formation error stays below the
-                                       coordination threshold [s]; inf if it never does
+                                       over the output times t >= t_fault (-inf if there is none)
+    recoordination_time                t* - t_ref, t* the first output time >= t_ref after which
+                                       the formation error < coordination_threshold at every
+                                       later output time (0 if it holds from t_ref on); inf if
+                                       the error is >= the threshold at the last output time or
+                                       t_ref is after it (the fault has not ended within the run)
     path_following_entered             the path-following weight (sigma_2 beta; Design 3 sigma_1)
-                                       reached 0.5
-    control_effort                     integral of sum_i |tau_i|^2 of the applied forces (trapezoid)
-    time_at_limit                      time during which a vessel is at an active surge/force limit [s]
+                                       reached 0.5 at an output time
+    control_effort                     trapezoidal integral of sum_i |tau_i|^2 of the applied forces
+    time_at_limit                      trapezoidal integral of at_limit (1 while a surge or force
+                                       limit changes some vessel's thrust by > 1e-6 relative) [s]
 
-t_fault is the start of the first fault that touches a vessel or link (or `after`
-when there is none: a study passes the sampled fault time, so healthy and failing
-scenarios are compared over the same window; default: the start of the run).
-t_ref is the end of the last fault if it ends, else t_fault.
+t_fault is the earliest start of a fault that touches a vessel or link (a non-empty
+mask), or `after` when there is none (a study passes the sampled fault time, so
+healthy and failing scenarios are compared over the same window; default: the first
+output time). t_ref is the latest end of those faults if it is finite, else t_fault.
 
 NumPy helpers for the per-design report metrics on a saved Dataset follow.
 """
