@@ -38,7 +38,6 @@ The hard variant is the default. docs/faults.md has the models in full.
 from __future__ import annotations
 
 import abc
-from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -97,8 +96,6 @@ class AbstractFault(eqx.Module):
     smooth: eqx.AbstractVar[bool]
     sharpness: eqx.AbstractVar[Float[Array, ""]]
 
-    # Whether an active fault of this kind counts as "at a limit" (time-at-limit metric).
-    is_limit: ClassVar[bool] = False
 
     def __check_init__(self):
         if jnp.ndim(self.mask) != 1:
@@ -126,6 +123,11 @@ class AbstractFault(eqx.Module):
     def links(self, t, available):
         """Channel availability in [0, 1] after this fault."""
         return available
+
+    def binds(self, t, tau, eta, nu, plant):
+        """(r,) 1 where this fault is a limit that binds on the vessel at (t, tau), else 0
+        (the time-at-limit metric). Only limits bind; the default is 0."""
+        return jnp.zeros(tau.shape[:1])
 
     def estimator(self, t, on):
         """Estimator update weights in [0, 1] per vessel after this fault."""
@@ -195,8 +197,6 @@ class SurgeLimit(AbstractFault):
     smooth: bool = eqx.field(static=True, kw_only=True, default=False)
     sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=50.0)
 
-    is_limit: ClassVar[bool] = True
-
     def gate(self, u):
         """g(u) in [0, 1]: the fraction of an accelerating surge acceleration delivered."""
         x = (self.u_max - u) / self.band
@@ -211,6 +211,13 @@ class SurgeLimit(AbstractFault):
         cut = self.weight(t) * (1.0 - self.gate(nu[:, 0])) * jnp.maximum(a, 0.0) / Minv11
         return tau.at[:, 0].add(-cut)
 
+    def binds(self, t, tau, eta, nu, plant):
+        """Where the hard limit cuts thrust: w >= 1/2, u > u_max - band and accelerating
+        (the same for the smooth variant, whose cut never vanishes exactly)."""
+        a = plant.acceleration(eta, nu, tau)[:, 0]
+        on = (self.weight(t) >= 0.5) & (nu[:, 0] > self.u_max - self.band) & (a > 0.0)
+        return on.astype(float)
+
 
 class ForceLimit(AbstractFault):
     """Thruster saturation |tau_ij| <= tau_max_j (smooth: a softplus clip of tau/tau_max)."""
@@ -221,8 +228,6 @@ class ForceLimit(AbstractFault):
     end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
     smooth: bool = eqx.field(static=True, kw_only=True, default=False)
     sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=20.0)
-
-    is_limit: ClassVar[bool] = True
 
     def __check_init__(self):
         if jnp.shape(self.tau_max) != (3,):
@@ -238,6 +243,12 @@ class ForceLimit(AbstractFault):
             limited = jnp.clip(tau, -m, m)
         w = self.weight(t)[:, None]
         return tau + w * (limited - tau)
+
+    def binds(self, t, tau, eta, nu, plant):
+        """Where the hard clip acts: w >= 1/2 and |tau_ij| > tau_max_j in some DOF (the same
+        for the smooth variant, which changes tau slightly everywhere)."""
+        over = jnp.any(jnp.abs(tau) > self.tau_max[None, :], axis=1)
+        return ((self.weight(t) >= 0.5) & over).astype(float)
 
 
 class EstimatorFreeze(AbstractFault):
@@ -295,15 +306,12 @@ class Faults(eqx.Module):
         return self.actuate_and_limits(t, tau, eta, nu, plant)[0]
 
     def actuate_and_limits(self, t, tau, eta, nu, plant):
-        """(applied tau, at_limit (r,)): at_limit_i = 1 where a surge or force limit
-        changed vessel i's thrust by more than 1e-6 relative (the limit binds)."""
+        """(applied tau, at_limit (r,)): at_limit_i = 1 where a surge or force limit binds
+        on vessel i (`binds`, evaluated on the tau that reaches that limit)."""
         at_limit = jnp.zeros(tau.shape[:1])
         for f in self.items:  # a fixed, short chain unrolled at trace time (not a loop over time or vessels)
-            new = f.actuate(t, tau, eta, nu, plant)
-            if f.is_limit:
-                change = jnp.max(jnp.abs(new - tau) / (1.0 + jnp.abs(tau)), axis=1)
-                at_limit = jnp.maximum(at_limit, (change > 1e-6).astype(float))
-            tau = new
+            at_limit = jnp.maximum(at_limit, f.binds(t, tau, eta, nu, plant))
+            tau = f.actuate(t, tau, eta, nu, plant)
         return tau, at_limit
 
     def sensed(self, t, n_links: int, r: int) -> Sensed:

@@ -23,7 +23,7 @@ metrics"):
                                        reached 0.5 at an output time
     control_effort                     trapezoidal integral of sum_i |tau_i|^2 of the applied forces
     time_at_limit                      trapezoidal integral of at_limit (1 while a surge or force
-                                       limit changes some vessel's thrust by > 1e-6 relative) [s]
+                                       limit binds on some vessel, faults.AbstractFault.binds) [s]
 
 t_fault is the earliest start of a fault that touches a vessel or link (a non-empty
 mask), or `after` when there is none (a study passes the sampled fault time, so

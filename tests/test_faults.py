@@ -118,6 +118,25 @@ def test_smooth_surge_gate_is_within_log2_over_k_of_the_hard_one():
     np.testing.assert_array_equal(soft.actuate(100.0, brake, ETA, nu, plant()), brake)
 
 
+def test_limits_bind_where_the_hard_limit_acts_for_both_variants():
+    """at_limit (time-at-limit metric): a force limit binds where |tau_ij| > tau_max_j, a surge limit
+    where u > u_max - band while accelerating; the smooth variants, which change tau slightly
+    everywhere, bind at the same places."""
+    tau = jnp.array([[0.5e4, 0.0, 0.0], [-1.2e4, 0.0, 0.0], [2e5, 0.0, 0.0]])
+    nu = nu_of([1.5, 1.95, 1.95])
+    for smooth in (False, True):
+        force = F.ForceLimit([1, 1, 1], [1e4, 1e9, 1e9], smooth=smooth)
+        surge = F.SurgeLimit([1, 1, 1], 2.0, band=0.1, smooth=smooth)
+        chain = F.Faults((force,))
+        np.testing.assert_array_equal(chain.actuate_and_limits(100.0, tau, ETA, nu, plant())[1], [0.0, 1.0, 1.0])
+        # vessel 1 is below the band, vessel 2 in it but decelerating (reverse thrust), vessel 3 in it and accelerating
+        a = np.asarray(plant().acceleration(ETA, nu, tau))[:, 0]
+        assert a[1] < 0 < a[2]
+        np.testing.assert_array_equal(F.Faults((surge,)).actuate_and_limits(100.0, tau, ETA, nu, plant())[1], [0.0, 0.0, 1.0])
+    late = F.Faults((F.ForceLimit([1, 1, 1], [1e4, 1e9, 1e9], start=200.0),))
+    np.testing.assert_array_equal(late.actuate_and_limits(100.0, tau, ETA, nu, plant())[1], 0.0)
+
+
 # ------------------------------------------------------------------ windows and jump times
 def test_hard_window_edges_and_never():
     f = F.LinkLoss(mask=[1.0], start=3.0, end=7.0)
