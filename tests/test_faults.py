@@ -631,6 +631,7 @@ end = 25.0
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # no inf cast into an integer SaveAt buffer
 def test_pipeline_safety_metrics_equal_the_reduction_inside_solve_summary():
     from formation_jax import pipeline
     from formation_jax.cases import scenario_from_text
