@@ -72,14 +72,9 @@ def _logistic(x, k):
 
 def _jump(t):
     """A fault time as a jump time for the step-size controller; +-inf (never) maps to
-    -1e30, before any solve, where it clips nothing.
-
-    Without derivative: jump times only place step boundaries, the solution does not
-    depend on them. Differentiating through them differentiates the step grid (diffrax
-    moves the state at the boundary but not the next step's start), which gave
-    d(cost)/d(start) of a smooth fault 10x off its finite difference
-    (tests/test_faults.py, the gradient test)."""
-    return jax.lax.stop_gradient(jnp.where(jnp.isfinite(t), t, -1e30))
+    -1e30, before any solve, where it clips nothing. (Design.jump_times stops their
+    derivative.)"""
+    return jnp.where(jnp.isfinite(t), t, -1e30)
 
 
 class AbstractFault(eqx.Module):

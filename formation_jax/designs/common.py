@@ -57,8 +57,14 @@ class Design(eqx.Module):
 
     @property
     def jump_times(self):
-        """Schedule steps and fault window edges, for the step-size controller."""
-        return jnp.concatenate([jnp.atleast_1d(self.schedule_times), self.faults.jump_times])
+        """Schedule steps and fault window edges, for the step-size controller.
+
+        Without derivative: jump times only place step boundaries, the solution does not
+        depend on them (a step time or fault start still acts through the vector field).
+        Differentiating through them differentiates diffrax's step grid: d(cost)/d(start)
+        of a smooth fault came out 9.37 against 0.976 by central differences
+        (tests/test_faults.py, the gradient test)."""
+        return jax.lax.stop_gradient(jnp.concatenate([jnp.atleast_1d(self.schedule_times), self.faults.jump_times]))
 
 
 def unit_rate(t):
