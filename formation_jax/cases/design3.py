@@ -202,7 +202,7 @@ def metrics(sc: Scenario, ds) -> dict:
     # tolerance, docs/design3_stiffness.md): report the max over the last end_window s too
     end = t >= t[-1] - sc.options["end_window"]
     t_move = M.first_time_below(t, -s1, -0.5)  # sigma_1 >= 0.5: F moves at U_d/2
-    l = M.schedule_history(sc.design.formation, t)
+    l = np.array(M.schedule_history(sc.design.formation, t))  # a writable copy
     if "psi_c" in ds:  # relative headings from algorithm (3.188): the filter states
         l[:, :, 2] = ds.psi_c.values[:, :, 0]
     faults = M.fault_case_metrics(
