@@ -1,24 +1,36 @@
-"""Batched Monte Carlo: many scenarios of one design in one compiled, vmapped solve.
+"""The batch engine: many scenarios of one design in one compiled, vmapped solve.
 
     result = solve_batch(base_design, vary, params, y0s, ts, settings, chunk_size=64)
 
 `vary(base_design, p) -> design` builds scenario i from the shared base and its
 parameters p = params[i] (any pytree with a leading batch axis: gains, fault
-times, disturbances, ...); y0s is the batch of initial states. The batch runs in
-chunks of `chunk_size` (the last one padded, so one compilation serves them
-all) and, with several devices, each chunk is sharded across them along the
-batch axis (jax.sharding). Only per-scenario summaries (pure JAX, computed on
-the device) come back, not the full trajectories, so thousands of scenarios fit.
+times, disturbances, ...); y0s is the batch of initial states. Scenarios built
+one by one (Monte Carlo studies, sweeps) are stacked by `stack_designs` and run
+with `vary = combine`.
 
-A failed scenario (max_steps, non-finite state) is flagged in `success` and its
-summaries are NaN; the others are unaffected.
+The batch runs in blocks of `width` scenarios per device (the last block padded
+with copies of its last scenario, so one compilation serves them all). With
+several local devices a block holds width x devices scenarios and the vmapped
+solve runs inside `jax.shard_map`, each device solving its own `width` lanes.
+A scenario's result depends only on its own inputs and on `width` (XLA compiles
+a vmap of 1 lane differently from 8 lanes, and batched LU solves differ in the
+last bits between widths), never on its neighbours, the block it lands in or the
+device count: that is what makes Monte Carlo tables identical across chunk sizes,
+devices and processes.
+
+Only per-scenario summaries (pure JAX, computed on the device) come back, not the
+full trajectories. A failed scenario (max_steps, non-finite state) is flagged in
+`success` with its diffrax result code and its summaries are NaN; the others are
+unaffected.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Callable
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -27,13 +39,29 @@ import numpy as np
 from ..simulate import SolverSettings, solve
 
 
+# ------------------------------------------------------------------ summaries
+def inter_vessel_distances(eta):
+    """Distances of every vessel pair (i < j) at every saved time: eta (T, r, 3) -> (T, r(r-1)/2)."""
+    p = eta[..., :2]
+    r = p.shape[1]
+    iu, ju = np.triu_indices(r, 1)
+    return jnp.linalg.norm(p[:, iu, :] - p[:, ju, :], axis=-1)
+
+
 def inter_vessel_distance_min(eta):
     """Minimum distance between any two vessels over the saved times. eta: (T, r, 3)."""
-    p = eta[..., :2]
-    d = jnp.linalg.norm(p[:, :, None, :] - p[:, None, :, :] + jnp.eye(p.shape[1])[None, :, :, None], axis=-1)
-    r = p.shape[1]
-    mask = ~jnp.eye(r, dtype=bool)
-    return jnp.min(jnp.where(mask[None], d, jnp.inf))
+    return jnp.min(inter_vessel_distances(eta))
+
+
+def closest_approach(ts, eta):
+    """(min distance, its time, the pair (2,) 1-based) over the saved times."""
+    d = inter_vessel_distances(eta)
+    r = eta.shape[1]
+    iu, ju = np.triu_indices(r, 1)
+    k = jnp.argmin(d.reshape(-1))
+    kt, kp = jnp.divmod(k, d.shape[1])
+    pair = jnp.stack([jnp.asarray(iu)[kp], jnp.asarray(ju)[kp]]) + 1
+    return d.reshape(-1)[k], ts[kt], pair
 
 
 def default_summary(design, traj) -> dict:
@@ -49,6 +77,199 @@ def default_summary(design, traj) -> dict:
     return out
 
 
+def status(traj) -> dict:
+    return {
+        "success": traj.success,
+        "result_code": traj.result_code,
+        "num_steps": traj.num_steps,
+        "num_rejected_steps": traj.num_rejected_steps,
+    }
+
+
+def study_summary(design, y0, ts, settings, safety_distance) -> dict:
+    """One scenario's solve and its safety summary: {status..., "metrics": {name: scalar},
+    "final": state at the end}. The one place that says how a study summarizes a
+    solve (to become simulate.solve_summary's RunSummary, computed during the solve)."""
+    tr = solve(design, y0, ts, settings)
+    m = default_summary(design, tr)
+    dmin, tmin, pair = closest_approach(tr.ts, tr.ys["eta"])
+    m["min_distance"] = dmin
+    m["min_distance_time"] = tmin
+    m["min_distance_pair_1"] = pair[0].astype(float)
+    m["min_distance_pair_2"] = pair[1].astype(float)
+    m["collision"] = (dmin < safety_distance).astype(float)
+    return {**status(tr), "metrics": m, "final": jax.tree_util.tree_map(lambda x: x[-1], tr.ys)}
+
+
+def summary_fields(design) -> list[str]:
+    """The metric names study_summary returns for `design` (to become metrics.SUMMARY_FIELDS)."""
+    names = ["min_distance", "min_distance_time", "min_distance_pair_1", "min_distance_pair_2", "collision"]
+    for name in getattr(design, "error_signals", ()):
+        names += [f"{name}_inf_final", f"{name}_inf_max"]
+    return names
+
+
+def peak_formation_metric(design) -> str:
+    """The metric the reports show as the peak formation error."""
+    sig = getattr(design, "error_signals", ())
+    return f"{sig[0]}_inf_max" if sig else "min_distance"
+
+
+class TrajectorySummary(eqx.Module):
+    """Adapts a `summary(design, traj) -> dict` (solve_batch's form) to the engine's form."""
+
+    fn: Callable = eqx.field(static=True)
+
+    def __call__(self, design, y0, ts, settings, safety_distance):
+        tr = solve(design, y0, ts, settings)
+        return {**status(tr), "metrics": self.fn(design, tr), "final": jax.tree_util.tree_map(lambda x: x[-1], tr.ys)}
+
+
+# ------------------------------------------------------------------- reasons
+_REASONS = {int(v._value): k for k, v in diffrax.RESULTS._name_to_item.items()}
+
+
+def failure_reasons(success, result_code) -> list[str]:
+    """One short reason per scenario ('' where it succeeded)."""
+    out = []
+    for ok, code in zip(np.asarray(success), np.asarray(result_code)):
+        if ok:
+            out.append("")
+        elif int(code) == 0:
+            out.append("nonfinite_state")
+        else:
+            out.append(_REASONS.get(int(code), f"diffrax_result_{int(code)}"))
+    return out
+
+
+# ------------------------------------------------------------------- stacking
+def combine(static, arrays):
+    """vary for stacked scenarios: the scenario's arrays into the shared static skeleton."""
+    return eqx.combine(arrays, static)
+
+
+def take(vary, base, param):
+    return vary(base, param)
+
+
+def _leaf_arrays(tree):
+    return jax.tree_util.tree_map(lambda x: np.asarray(x) if not isinstance(x, bool) else x, tree)
+
+
+def stack_designs(trees, names=None):
+    """Stack pytrees of identical structure (designs or initial states) along a new axis 0.
+
+    Returns (static, stacked): `static` holds the non-array parts, `stacked` the arrays
+    as NumPy with a leading batch axis. A tree whose structure or leaf shapes differ
+    from the first's raises ValueError naming the field and the scenario."""
+    names = list(names) if names is not None else list(range(len(trees)))
+    first = trees[0]
+    ref = jax.tree_util.tree_flatten_with_path(_leaf_arrays(first))
+    ref_paths = [jax.tree_util.keystr(p) for p, _ in ref[0]]
+    leaves = [[] for _ in ref[0]]
+    for name, t in zip(names, trees):
+        flat, tdef = jax.tree_util.tree_flatten_with_path(_leaf_arrays(t))
+        paths = [jax.tree_util.keystr(p) for p, _ in flat]
+        if tdef != ref[1]:
+            diff = next((a for a, b in zip(paths, ref_paths) if a != b), None)
+            if diff is None:
+                diff = (paths + ref_paths)[min(len(paths), len(ref_paths))]
+            if diff is None or paths == ref_paths:
+                diff = next((p for (p, x), (_, y) in zip(flat, ref[0]) if type(x) is not type(y)), "a static field")
+            raise ValueError(f"scenario {name} differs from scenario {names[0]} in the structure of field {diff}")
+        for k, ((p, x), (_, x0)) in enumerate(zip(flat, ref[0])):
+            if np.shape(x) != np.shape(x0):
+                raise ValueError(
+                    f"scenario {name} differs from scenario {names[0]} in field {jax.tree_util.keystr(p)}: "
+                    f"shape {np.shape(x)} vs {np.shape(x0)}"
+                )
+            leaves[k].append(x)
+    stacked = [np.stack([np.asarray(x) for x in ls]) for ls in leaves]
+    tree = jax.tree_util.tree_unflatten(ref[1], stacked)
+    arrays, static = eqx.partition(tree, eqx.is_array_like)
+    static = jax.tree_util.tree_map(lambda x: x, static)
+    return static, arrays
+
+
+# ---------------------------------------------------------------------- blocks
+def _lanes(base, params, y0s, ts, settings, vary, summary, safety):
+    def one(p, y0):
+        out = summary(vary(base, p), y0, ts, settings, safety)
+        out["metrics"] = {k: jnp.where(out["success"], v, jnp.nan) for k, v in out["metrics"].items()}
+        return out
+
+    return jax.vmap(one)(params, y0s)
+
+
+@eqx.filter_jit
+def _block(base, params, y0s, ts, settings, vary, summary, safety, mesh):
+    """One block: cached on (shapes, settings, vary, summary, mesh), so every block of
+    every call with the same width shares one compilation."""
+    if mesh is None:
+        return _lanes(base, params, y0s, ts, settings, vary, summary, safety)
+    P = jax.sharding.PartitionSpec
+    base_dyn, base_static = eqx.partition(base, eqx.is_array)
+
+    def local(bd, p, y, t, s):
+        return _lanes(eqx.combine(bd, base_static), p, y, t, settings, vary, summary, s)
+
+    spec = P("batch")
+    return jax.shard_map(local, mesh=mesh, in_specs=(P(), spec, spec, P(), P()), out_specs=spec, check_vma=False)(
+        base_dyn, params, y0s, ts, safety
+    )
+
+
+def _pad(tree, n_to):
+    def pad(x):
+        x = np.asarray(x)
+        k = n_to - x.shape[0]
+        return x if k == 0 else np.concatenate([x, np.repeat(x[-1:], k, axis=0)])
+
+    return jax.tree_util.tree_map(pad, tree)
+
+
+def _take(tree, sl):
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[sl], tree)
+
+
+class Engine:
+    """Solves blocks of scenarios: `width` lanes per device over `devices` (default: the
+    local devices)."""
+
+    def __init__(self, ts, settings: SolverSettings, width: int = 16, devices=None, summary=study_summary,
+                 safety_distance: float = 0.0):
+        self.devices = list(devices) if devices is not None else jax.local_devices()
+        self.width = int(width)
+        self.block = self.width * len(self.devices)
+        self.ts = jnp.asarray(ts, dtype=float)
+        self.settings = settings
+        self.summary = summary
+        self.safety = jnp.asarray(float(safety_distance))
+        self.mesh = None
+        self.sharding = None
+        if len(self.devices) > 1:
+            self.mesh = jax.sharding.Mesh(np.array(self.devices), ("batch",))
+            self.sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("batch"))
+
+    def solve(self, base, vary, params, y0s) -> dict:
+        """At most `block` scenarios (NumPy leading axis) -> dict of NumPy results."""
+        k = int(jax.tree_util.tree_leaves(y0s)[0].shape[0])
+        if not 0 < k <= self.block:
+            raise ValueError(f"a block holds 1 to {self.block} scenarios, got {k}")
+        p, y = _pad(params, self.block), _pad(y0s, self.block)
+        if self.sharding is not None:
+            p, y = jax.device_put((p, y), self.sharding)
+        else:
+            p, y = jax.device_put((p, y), self.devices[0])
+        out = _block(base, p, y, self.ts, self.settings, vary, self.summary, self.safety, self.mesh)
+        return jax.tree_util.tree_map(lambda x: np.asarray(x)[:k], out)
+
+
+def concat(outs: list[dict]) -> dict:
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
+
+
+# ---------------------------------------------------------------- solve_batch
 @dataclass
 class BatchResult:
     success: np.ndarray  # (N,) bool
@@ -61,71 +282,32 @@ class BatchResult:
     chunks: int
     devices: int
 
-
-def _pad(tree, n_to):
-    def pad(x):
-        x = jnp.asarray(x)
-        k = n_to - x.shape[0]
-        return x if k == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)])
-
-    return jax.tree_util.tree_map(pad, tree)
-
-
-def _take(tree, sl):
-    return jax.tree_util.tree_map(lambda x: x[sl], tree)
-
-
-@eqx.filter_jit
-def _batched(base, params, y0s, ts, settings, vary, summary):
-    """The compiled batch: cached on (shapes, settings, vary, summary), so repeated
-    calls and all chunks of one call share one compilation."""
-
-    def one(p, y0):
-        d = vary(base, p)
-        tr = solve(d, y0, ts, settings)
-        s = summary(d, tr)
-        s = {k: jnp.where(tr.success, v, jnp.nan) for k, v in s.items()}
-        final = jax.tree_util.tree_map(lambda x: x[-1], tr.ys)
-        return tr.success, tr.num_steps, tr.num_rejected_steps, tr.result_code, s, final
-
-    return jax.vmap(one)(params, y0s)
+    @property
+    def reasons(self) -> list[str]:
+        return failure_reasons(self.success, self.result_code)
 
 
 def solve_batch(base, vary, params, y0s, ts, settings: SolverSettings = SolverSettings(), chunk_size=None,
                 summary=default_summary, devices=None) -> BatchResult:
-    """Solve N scenarios; see the module docstring."""
-    leaves = jax.tree_util.tree_leaves(y0s)
-    N = int(leaves[0].shape[0])
+    """Solve N scenarios in blocks of chunk_size (rounded up to a multiple of the device
+    count); see the module docstring."""
+    N = int(jax.tree_util.tree_leaves(y0s)[0].shape[0])
     if N == 0:
         raise ValueError("solve_batch needs at least one scenario")
-    devices = list(devices) if devices is not None else jax.devices()
+    devices = list(devices) if devices is not None else jax.local_devices()
     nd = len(devices)
     C = int(chunk_size or N)
-    C = ((C + nd - 1) // nd) * nd  # a multiple of the device count
-    ts = jnp.asarray(ts, dtype=float)
-
-    sharding = None
-    if nd > 1:
-        mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
-        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-
-    outs = []
+    width = (C + nd - 1) // nd
+    eng = Engine(ts, settings, width=width, devices=devices, summary=TrajectorySummary(summary))
     start = time.perf_counter()
-    n_chunks = (N + C - 1) // C
-    for c in range(n_chunks):
-        lo, hi = c * C, min((c + 1) * C, N)
-        p_c = _pad(_take(params, slice(lo, hi)), C)
-        y_c = _pad(_take(y0s, slice(lo, hi)), C)
-        if sharding is not None:
-            p_c = jax.device_put(p_c, sharding)
-            y_c = jax.device_put(y_c, sharding)
-        o = _batched(base, p_c, y_c, ts, settings, vary, summary)
-        o = jax.tree_util.tree_map(lambda x: np.asarray(x)[: hi - lo], o)
-        outs.append(o)
+    outs = []
+    for lo in range(0, N, eng.block):
+        sl = slice(lo, min(lo + eng.block, N))
+        outs.append(eng.solve(base, vary, _take(params, sl), _take(y0s, sl)))
     wall = time.perf_counter() - start
-    cat = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
-    success, steps, rej, code, summ, final = cat
-    return BatchResult(success.astype(bool), steps, rej, code, summ, final, wall, n_chunks, nd)
+    o = concat(outs)
+    return BatchResult(o["success"].astype(bool), o["num_steps"], o["num_rejected_steps"], o["result_code"],
+                       o["metrics"], o["final"], wall, len(outs), nd)
 
 
 def perturb_initial_states(y0, n, key, sigma_position=10.0, sigma_heading=0.2, sigma_theta=0.0):

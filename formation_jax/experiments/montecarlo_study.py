@@ -1,0 +1,155 @@
+"""`montecarlo(config, n, ...) -> xarray.Dataset`: a study declared by a config's
+[montecarlo] section (experiments.study), run through the batch engine, stored
+chunk by chunk, and written as a table, the K worst runs and a report.
+
+    DIR/scenarios.csv, scenarios.nc   one row per scenario (columns: index, the sampled
+                                      config paths, the metrics, success, num_steps,
+                                      num_rejected_steps, result_code, reason)
+    DIR/worst/01_scenario000123/      the K worst scenarios re-run singly (pipeline.run):
+                                      trajectory.nc, metrics.json, config.toml, figures
+    DIR/report.md, DIR/figures/*.png  the report (experiments.montecarlo_report)
+    DIR/run.json                      wall time, scenarios/s, devices, processes (not in report.md,
+                                      so that an interrupted and resumed study's outputs equal
+                                      an uninterrupted one's)
+    DIR/study.json, DIR/chunks/       identity and finished chunks (experiments.studystore)
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ConfigError
+from .montecarlo import peak_formation_metric, summary_fields
+from .studies import MonteCarloSource, check_study, engine_for, run_source, to_dataset
+from .study import SMALLER_IS_WORSE, Study, parse_study
+from .studystore import StudyDir, atomic_write_bytes, atomic_write_text
+
+REPORT_ONLY = ("n", "chunk", "worst", "worst_metric", "fault_time")
+
+
+def load(config, overrides=()) -> tuple[dict, str]:
+    """A config path or dict (+ --set overrides) -> (dict, text)."""
+    import copy
+
+    from ..configpath import apply_overrides, dumps, load_config_with_overrides
+
+    if isinstance(config, dict):
+        cfg = apply_overrides(copy.deepcopy(config), overrides)
+        return cfg, dumps(cfg)
+    return load_config_with_overrides(config, overrides)
+
+
+def identity(kind: str, cfg: dict, **extra) -> dict:
+    """What makes a study's table: the merged config without the report-only keys of
+    [montecarlo], plus n, seed, width (and the grid of a sweep)."""
+    import formation_jax
+
+    c = {k: v for k, v in cfg.items() if k != "montecarlo"}
+    mc = {k: v for k, v in cfg.get("montecarlo", {}).items() if k not in REPORT_ONLY}
+    return {"kind": kind, "config": c, "montecarlo": mc, "version": formation_jax.__version__, **extra}
+
+
+def worst_indices(ds, metric: str, k: int) -> list[int]:
+    """The k worst successful scenarios by `metric` (smallest first for min_distance,
+    largest first otherwise; ties by index)."""
+    v = ds[metric].values.astype(float)
+    ok = np.isfinite(v)
+    idx = ds["scenario"].values[ok]
+    v = v[ok]
+    order = np.lexsort((idx, v if metric in SMALLER_IS_WORSE else -v))
+    return [int(i) for i in idx[order][:k]]
+
+
+def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric=None):
+    """Load, validate the study and build the probe scenarios: every check before any solve."""
+    cfg, text = load(config, overrides)
+    study = parse_study(cfg, n=n, seed=seed)
+    if study.n is None:
+        raise ConfigError("the number of scenarios is not given; pass --n N or write n = ... in [montecarlo]")
+    if worst is not None:
+        if worst < 0:
+            raise ConfigError(f"--worst {worst} must be >= 0")
+        study = replace(study, worst=int(worst))
+    if worst_metric is not None:
+        study = replace(study, worst_metric=worst_metric)
+    base = check_study(cfg, study, text)
+    names = summary_fields(base.scenario.design)
+    if study.worst_metric not in names:
+        raise ConfigError(f"montecarlo.worst_metric = {study.worst_metric!r} is not a metric; expected one of {', '.join(names)}")
+    return cfg, study, base
+
+
+def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(), devices=None, progress=False,
+               worst=None, worst_metric=None, report=True, processes=None):
+    """Run the study of `config` (a path or a dict with a [montecarlo] section) over n
+    scenarios; returns the table as an xarray Dataset (None on processes other than 0).
+
+    With `out`, the study is stored in that folder (resumable, refused if it belongs to
+    another study) and the table, the K worst runs and the report are written there."""
+    from .distributed import Processes, init_from_env
+
+    cfg, study, base = prepare(config, n, seed=seed, overrides=overrides, worst=worst, worst_metric=worst_metric)
+    if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
+        raise ConfigError(f"--chunk {chunk!r} must be a positive whole number")
+    procs = processes or (init_from_env() if out is not None else Processes())
+    source = MonteCarloSource(cfg, study)
+    engine = engine_for(base, study.width, study.safety_distance, devices)
+    store = None
+    if out is not None:
+        ident = identity("montecarlo", cfg, n=study.n, seed=study.seed, width=study.width)
+        store = StudyDir(out, ident, chunk or study.chunk, kind="Monte Carlo study").open(procs)
+    table, elapsed = run_source(source, base, engine, store, processes=procs, progress=progress, desc="montecarlo")
+    if table is None:
+        return None
+    ds = to_dataset(table, attrs={
+        "kind": "montecarlo", "design": base.scenario.design_name, "case": base.scenario.case, "n": study.n,
+        "seed": study.seed, "safety_distance": study.safety_distance, "width": study.width,
+        "parameters": json.dumps(study.columns), "metrics": json.dumps(summary_fields(base.scenario.design)),
+    })
+    if out is not None:
+        out = Path(out)
+        write_table(ds, out / "scenarios")
+        worst_dirs = rerun_worst(source, ds, study, out / "worst", progress=progress)
+        if report:
+            from .montecarlo_report import write_report
+
+            write_report(ds, study, base, out, worst_dirs)
+        run = {"compute_s": elapsed, "computed_scenarios": None, "devices": len(engine.devices),
+               "processes": procs.count, "block": engine.block}
+        atomic_write_text(out / "run.json", json.dumps(run, indent=1) + "\n")
+    return ds
+
+
+def write_table(ds, stem: Path) -> tuple[Path, Path]:
+    """stem.csv and stem.nc, each written atomically."""
+    import io
+
+    stem = Path(stem)
+    df = ds.to_dataframe().reset_index().rename(columns={"scenario": "index"})
+    atomic_write_text(stem.with_suffix(".csv"), df.to_csv(index=False, float_format="%.17g"))
+    atomic_write_bytes(stem.with_suffix(".nc"), bytes(ds.to_netcdf(engine="h5netcdf")))
+    return stem.with_suffix(".csv"), stem.with_suffix(".nc")
+
+
+def rerun_worst(source, ds, study: Study, folder: Path, progress=False) -> list[tuple[int, int, Path]]:
+    """Re-run the K worst scenarios singly (pipeline.run) into run folders; returns
+    [(rank, scenario, folder)]. Folders already written (by an earlier, interrupted
+    run of the same study) are kept."""
+    from ..cases import build_scenario
+    from ..configpath import dumps
+    from ..pipeline import run, write_outputs
+
+    out = []
+    for rank, i in enumerate(worst_indices(ds, study.worst_metric, study.worst), start=1):
+        d = Path(folder) / f"{rank:02d}_scenario{i:06d}"
+        if not (d / "trajectory.nc").exists():
+            conf, _ = source.config_for(i)
+            text = f"# scenario {i} of a Monte Carlo study (seed {study.seed}), rank {rank} by {study.worst_metric}\n" + dumps(conf)
+            sc = build_scenario(conf, text)
+            write_outputs(sc, run(sc, check=False), d, plots=True)
+        out.append((rank, i, d))
+    return out

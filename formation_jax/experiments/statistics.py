@@ -1,0 +1,40 @@
+"""Small statistics of study tables."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+Z95 = 1.959963984540054  # the 0.975 quantile of the standard normal
+
+
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k/n (95 % by default); (nan, nan) if n = 0."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    p = k / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def rate(flags) -> dict:
+    """{n, k, rate, lo, hi} of boolean flags (NaN entries, i.e. failed solves, left out)."""
+    f = np.asarray(flags, dtype=float)
+    f = f[np.isfinite(f)]
+    n, k = int(f.size), int(np.sum(f > 0.5))
+    lo, hi = wilson_interval(k, n)
+    return {"n": n, "k": k, "rate": k / n if n else float("nan"), "lo": lo, "hi": hi}
+
+
+def spearman(x, y) -> float:
+    """Rank correlation of x and y over the entries where both are finite (nan if < 3 or constant)."""
+    from scipy.stats import spearmanr
+
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 3 or np.ptp(x[ok]) == 0 or np.ptp(y[ok]) == 0:
+        return float("nan")
+    return float(spearmanr(x[ok], y[ok]).statistic)
