@@ -4,6 +4,8 @@
     formation-jax reproduce --out DIR       every thesis case in configs/ + DIR/summary.md
     formation-jax validate CONFIG...        check configs only
     formation-jax stiffness CONFIG          eigenvalues of the closed-loop Jacobian along the run
+    formation-jax montecarlo CONFIG --n N --out DIR   a Monte Carlo study ([montecarlo] section)
+    formation-jax sweep CONFIG --grid PATH=LO:HI:N --out DIR   a grid of config values
 
 Exit codes: 0 success, 1 a solve failed, 2 bad input (one sentence, no traceback,
 nothing written).
@@ -17,6 +19,8 @@ import os
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -109,6 +113,35 @@ def cmd_stiffness(args):
     return EXIT_OK
 
 
+def cmd_montecarlo(args):
+    from .experiments.montecarlo_study import montecarlo
+
+    _enable_cache()
+    out = Path(args.out)
+    ds = montecarlo(args.config, args.n, out, chunk=args.chunk, seed=args.seed, overrides=args.set or (),
+                    progress=not args.quiet, worst=args.worst, worst_metric=args.worst_metric, report=not args.no_report)
+    if ds is None:  # another process of a multi-process run: process 0 writes the outputs
+        return EXIT_OK
+    n, ok = ds.sizes["scenario"], int(ds["success"].values.sum())
+    coll = ds["collision"].values
+    k = int(np.nansum(coll > 0.5))
+    print(f"{n} scenarios, {ok} solved, {n - ok} failed; {k} of {ok} collide "
+          f"(safety distance {ds.attrs['safety_distance']:g} m)")
+    print(f"wrote {out}/scenarios.csv, scenarios.nc" + ("" if args.no_report else ", report.md") + " and the worst runs in worst/")
+    return EXIT_OK
+
+
+def cmd_sweep(args):
+    from .experiments.sweep import sweep
+
+    _enable_cache()
+    ds = sweep(args.config, args.grid, args.out, metric=args.metric, overrides=args.set or (), progress=not args.quiet)
+    n, ok = ds.sizes["scenario"], int(ds["success"].values.sum())
+    print(f"{n} grid points, {ok} solved, {n - ok} failed")
+    print(f"wrote {args.out}/sweep.csv, sweep.nc and sweep_{args.metric}.png")
+    return EXIT_OK
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="formation-jax", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -132,6 +165,34 @@ def build_parser():
     s.add_argument("--samples", type=int, default=12)
     s.add_argument("--json", help="also write the report as JSON")
     s.set_defaults(fn=cmd_stiffness)
+    m = sub.add_parser(
+        "montecarlo", help="a Monte Carlo study declared by the config's [montecarlo] section",
+        epilog="example: formation-jax montecarlo configs/studies/design1_blackout.toml --n 1000 --out mc1 "
+        "(rerun the same command after an interruption to finish it; docs/montecarlo.md)",
+    )
+    m.add_argument("config")
+    m.add_argument("--n", type=int, help="number of scenarios (default: montecarlo.n)")
+    m.add_argument("--out", required=True, help="study folder (resumable; refused if it holds another study)")
+    m.add_argument("--chunk", type=int, help="scenarios per chunk file (default: montecarlo.chunk or 64)")
+    m.add_argument("--seed", type=int, help="override montecarlo.seed")
+    m.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a config value (repeatable)")
+    m.add_argument("--worst", type=int, help="K: re-run and keep the K worst scenarios (default: montecarlo.worst)")
+    m.add_argument("--worst-metric", help="metric ranking the worst scenarios (default: montecarlo.worst_metric)")
+    m.add_argument("--no-report", action="store_true")
+    m.add_argument("--quiet", action="store_true", help="no progress bar")
+    m.set_defaults(fn=cmd_montecarlo)
+    w = sub.add_parser(
+        "sweep", help="a grid of config values as one vmapped batch",
+        epilog="example: formation-jax sweep configs/design1_case1.toml --grid gains.potential.a=1000:6000:6 "
+        "--grid 'gains.K_d[0]=2e4:8e4:4' --out sw1 --metric min_distance",
+    )
+    w.add_argument("config")
+    w.add_argument("--grid", action="append", required=True, metavar="PATH=LO:HI:N", help="an axis (repeatable)")
+    w.add_argument("--out", required=True)
+    w.add_argument("--metric", default="min_distance", help="metric of the plot (default min_distance)")
+    w.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a config value (repeatable)")
+    w.add_argument("--quiet", action="store_true")
+    w.set_defaults(fn=cmd_sweep)
     return p
 
 
@@ -151,6 +212,9 @@ def main(argv=None):
     except SolveFailed as e:
         _err(str(e))
         return EXIT_FAILED
+    except KeyboardInterrupt:
+        _err("interrupted; the finished chunks are kept: run the same command again to continue")
+        return 130
 
 
 if __name__ == "__main__":

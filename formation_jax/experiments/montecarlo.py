@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..simulate import SolverSettings, solve
+from ..simulate import IMPLICIT_SOLVERS, SolverSettings, solve
 
 
 # ------------------------------------------------------------------ summaries
@@ -247,7 +247,11 @@ class Engine:
         self.safety = jnp.asarray(float(safety_distance))
         self.mesh = None
         self.sharding = None
-        if len(self.devices) > 1:
+        # lineax's linear solves (the implicit solvers' Newton steps) reject the manual-axis
+        # shardings that shard_map puts on their operands (patrick-kidger/lineax#185): with an
+        # implicit solver, each device gets its own committed copy of the same vmapped block.
+        self.mode = "single" if len(self.devices) == 1 else ("per_device" if settings.solver in IMPLICIT_SOLVERS else "shard_map")
+        if self.mode == "shard_map":
             self.mesh = jax.sharding.Mesh(np.array(self.devices), ("batch",))
             self.sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("batch"))
 
@@ -257,6 +261,14 @@ class Engine:
         if not 0 < k <= self.block:
             raise ValueError(f"a block holds 1 to {self.block} scenarios, got {k}")
         p, y = _pad(params, self.block), _pad(y0s, self.block)
+        if self.mode == "per_device":
+            outs = []  # dispatched asynchronously: the devices run concurrently
+            for j, d in enumerate(self.devices):
+                sl = slice(j * self.width, (j + 1) * self.width)
+                pj, yj, tj, sj = jax.device_put((_take(p, sl), _take(y, sl), self.ts, self.safety), d)
+                outs.append(_block(base, pj, yj, tj, self.settings, vary, self.summary, sj, None))
+            out = concat([jax.tree_util.tree_map(np.asarray, o) for o in outs])
+            return jax.tree_util.tree_map(lambda x: x[:k], out)
         if self.sharding is not None:
             p, y = jax.device_put((p, y), self.sharding)
         else:

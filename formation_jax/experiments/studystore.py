@@ -103,6 +103,12 @@ class StudyDir:
         buf = io.BytesIO()
         np.savez(buf, **table)
         atomic_write_bytes(self.chunk_path(c), buf.getvalue())
+        self._written = getattr(self, "_written", 0) + 1
+        kill_after = os.environ.get("FORMATION_JAX_KILL_AFTER_CHUNKS")  # fault injection for the resume test
+        if kill_after and self._written >= int(kill_after):
+            import signal
+
+            os.kill(os.getpid(), signal.SIGKILL)
 
     def load_table(self, n: int) -> dict:
         from .studies import concat_tables

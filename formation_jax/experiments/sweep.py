@@ -1,0 +1,147 @@
+"""`sweep(config, grid, ...) -> xarray.Dataset`: a grid of config values as one batch of
+the Monte Carlo engine (a study with a grid instead of random draws).
+
+    --grid gains.potential.a=1000:6000:6     6 values from 1000 to 6000 (numpy.linspace)
+    --grid 'gains.K_d[0]=2e4,5e4,8e4'        the listed values
+
+The grid is the product of the axes (the last axis varies fastest). Each grid point is
+built through the design's validated builder like a `--set` of the same values, and
+solved in the same vmapped engine. Outputs in DIR: sweep.csv / sweep.nc (one row per
+grid point: index, the config paths, the metrics, the solver status), and
+sweep_<metric>.png (a line plot for one axis, a heat map for two).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ConfigError, parse_number
+from ..configpath import has_path, parse_path
+from .montecarlo import summary_fields
+from .studies import GridSource, build_raw, check_same_run, check_structure, engine_for, run_source, strip_study, to_dataset
+from .studystore import StudyDir
+
+MAX_WIDTH = 256
+
+
+def parse_axis(spec: str) -> tuple[str, np.ndarray]:
+    """'path=lo:hi:n' or 'path=v1,v2,...' -> (path, values)."""
+    if "=" not in spec:
+        raise ConfigError(f"--grid {spec!r} is not of the form path=low:high:count or path=v1,v2,...")
+    path, rhs = (s.strip() for s in spec.split("=", 1))
+    parse_path(path)
+    if ":" in rhs:
+        parts = rhs.split(":")
+        if len(parts) != 3:
+            raise ConfigError(f"--grid {spec!r}: write low:high:count, e.g. 1000:6000:6")
+        lo, hi = parse_number(parts[0], f"--grid {path} low"), parse_number(parts[1], f"--grid {path} high")
+        cnt = parse_number(parts[2], f"--grid {path} count")
+        if cnt != int(cnt) or cnt < 1:
+            raise ConfigError(f"--grid {spec!r}: the count {parts[2]!r} must be a whole number >= 1")
+        if lo > hi:
+            raise ConfigError(f"--grid {spec!r}: low = {lo:g} is above high = {hi:g}")
+        values = np.linspace(lo, hi, int(cnt))
+    else:
+        values = np.array([parse_number(v, f"--grid {path}") for v in rhs.split(",") if v.strip()])
+        if values.size == 0:
+            raise ConfigError(f"--grid {spec!r} lists no values")
+    return path, values
+
+
+def check_grid(cfg: dict, axes, base_raw) -> None:
+    """Each path must hold a number in the config, and the grid's corners must build."""
+    seen = set()
+    for path, _ in axes:
+        if path in seen:
+            raise ConfigError(f"--grid {path} is given twice")
+        seen.add(path)
+        if not has_path(cfg, path):
+            from ..configpath import get_path
+
+            get_path(cfg, path)  # raises the sentence naming what is missing
+    src = GridSource(cfg, axes)
+    corners = {0, src.n - 1} | {int(np.ravel_multi_index(tuple(s - 1 if k == j else 0 for k, s in enumerate(src.shape)), src.shape)) for j in range(len(axes))}
+    for i in sorted(corners):
+        conf, row = src.config_for(i)
+        where = "grid point " + ", ".join(f"{p} = {v:g}" for p, v in row.items())
+        try:
+            sc = build_raw(conf)
+            check_same_run(sc, base_raw)
+        except ConfigError as e:
+            raise ConfigError(f"{where}: {e}") from None
+        check_structure(sc, base_raw, where)
+
+
+def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), devices=None, progress=False,
+          safety_distance=None, width=None, plot=True):
+    """Solve the grid of `config` (a path or dict) in one vmapped batch; returns the table."""
+    from .montecarlo_study import identity, load, write_table
+    from .studies import base_of
+    from .distributed import Processes
+
+    cfg, text = load(config, overrides)
+    axes = [parse_axis(g) if isinstance(g, str) else (g[0], np.asarray(g[1], float)) for g in grid]
+    if not axes:
+        raise ConfigError("a sweep needs at least one --grid path=low:high:count")
+    base = base_of(cfg, text)
+    check_grid(strip_study(cfg), axes, base.raw)
+    names = summary_fields(base.scenario.design)
+    if metric not in names:
+        raise ConfigError(f"--metric {metric!r} is not a metric; expected one of {', '.join(names)}")
+    mc = cfg.get("montecarlo", {})
+    sd = float(safety_distance if safety_distance is not None else mc.get("safety_distance", 0.0))
+    src = GridSource(strip_study(cfg), axes)
+    procs = Processes()
+    if width is None:
+        nd = len(devices) if devices is not None else __import__("jax").local_device_count()
+        width = min(MAX_WIDTH, math.ceil(src.n / nd))
+    engine = engine_for(base, width, sd, devices)
+    store = None
+    if out is not None:
+        ident = identity("sweep", cfg, grid=[(p, v.tolist()) for p, v in axes], width=width, safety_distance=sd)
+        store = StudyDir(out, ident, chunk=max(1, engine.block), kind="sweep").open(procs)
+    table, _ = run_source(src, base, engine, store, processes=procs, progress=progress, desc="sweep")
+    ds = to_dataset(table, attrs={"kind": "sweep", "design": base.scenario.design_name, "case": base.scenario.case,
+                                  "grid": json.dumps([p for p, _ in axes]), "shape": json.dumps(list(src.shape)),
+                                  "safety_distance": sd, "width": width})
+    if out is not None:
+        out = Path(out)
+        write_table(ds, out / "sweep")
+        if plot:
+            plot_sweep(ds, axes, metric, out / f"sweep_{metric}.png")
+    return ds
+
+
+def plot_sweep(ds, axes, metric, path):
+    import matplotlib.pyplot as plt
+
+    from .. import plotting as P
+
+    v = ds[metric].values.astype(float)
+    if len(axes) == 1:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.plot(axes[0][1], v, "o-")
+        ax.set_xlabel(axes[0][0])
+        ax.set_ylabel(metric)
+        ax.grid(True, lw=0.3)
+    elif len(axes) == 2:
+        (p0, v0), (p1, v1) = axes
+        Z = v.reshape(len(v0), len(v1))
+        fig, ax = plt.subplots(figsize=(6.5, 5))
+        im = ax.pcolormesh(v1, v0, Z, shading="nearest", cmap="viridis")
+        ax.set_xticks(v1, [f"{x:.3g}" for x in v1], fontsize=8)
+        ax.set_yticks(v0, [f"{x:.3g}" for x in v0], fontsize=8)
+        ax.set_xlabel(p1)
+        ax.set_ylabel(p0)
+        fig.colorbar(im, ax=ax, label=metric)
+        for a in range(len(v0)):
+            for b in range(len(v1)):
+                ax.text(v1[b], v0[a], f"{Z[a, b]:.3g}", ha="center", va="center", fontsize=7, color="w")
+    else:
+        return None
+    ax.set_title(f"sweep: {metric}", fontsize=10)
+    return P.save(fig, path)

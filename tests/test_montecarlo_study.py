@@ -1,0 +1,361 @@
+"""Monte Carlo studies from a config ([montecarlo], `formation-jax montecarlo`) and sweeps.
+
+One small Design 1 study (20 s, 11 output times, 10 scenarios, 4 lanes per solve)
+serves every test, so that one compilation serves the in-process tests."""
+
+import copy
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formation_jax.cli import main
+from formation_jax.config import ConfigError, load_config
+from formation_jax.configpath import dumps, set_path
+from formation_jax.experiments.montecarlo_study import montecarlo
+from formation_jax.experiments.statistics import wilson_interval
+
+ROOT = Path(__file__).resolve().parent.parent
+N = 10
+
+
+def study_config():
+    cfg, _ = load_config(ROOT / "configs" / "design1_case1.toml")
+    cfg["title"] = "test study"
+    cfg["simulation"].update(t_final=20.0, dt_save=2.0, rtol=1e-6, atol=1e-6, max_steps=3000)
+    cfg["formation"].pop("steps")
+    cfg["speed"].pop("steps")
+    cfg["faults"] = {"blackout": {"vessels": [1], "start": 5.0}}
+    cfg["montecarlo"] = {
+        "seed": 7, "width": 4, "chunk": 3, "safety_distance": 20.0, "worst": 1,
+        "vary": [
+            {"path": "initial.eta", "dist": "normal", "std": [5.0, 5.0, 0.1], "add": True},
+            {"path": "faults.blackout.vessels", "dist": "choice", "values": [[1], [2], [3], []]},
+            {"path": "faults.blackout.start", "dist": "uniform", "low": 2.0, "high": 15.0},
+            {"path": "gains.potential.a", "dist": "loguniform", "low": 1000.0, "high": 6000.0},
+        ],
+    }
+    return cfg
+
+
+def write_config(path, cfg):
+    path.write_text(dumps(cfg))
+    return path
+
+
+def assert_same_table(a, b):
+    assert list(a.data_vars) == list(b.data_vars)
+    np.testing.assert_array_equal(a["scenario"].values, b["scenario"].values)
+    for k in a.data_vars:
+        x, y = a[k].values, b[k].values
+        if x.dtype.kind == "f":
+            assert np.array_equal(x, y, equal_nan=True), k  # bit for bit
+        else:
+            assert (x == y).all(), k
+
+
+def env_for_subprocess(**extra):
+    cache = os.environ.get("FORMATION_JAX_CACHE", str(ROOT / ".jax_cache"))
+    return dict(os.environ, PYTHONPATH=str(ROOT), FORMATION_JAX_CACHE=cache, JAX_PLATFORMS="cpu", **extra)
+
+
+def cli(*args, env=None, timeout=900):
+    return subprocess.run([sys.executable, "-m", "formation_jax.cli", *map(str, args)], env=env or env_for_subprocess(),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted study: table, the worst run and the report."""
+    out = tmp_path_factory.mktemp("mc") / "ref"
+    cfg = study_config()
+    ds = montecarlo(cfg, N, out, chunk=N)
+    return cfg, ds, out
+
+
+def load_nc(path):
+    import xarray as xr
+
+    return xr.load_dataset(path, engine="h5netcdf")
+
+
+# ----------------------------------------------------------------- the table
+def test_table_columns_and_values(reference):
+    cfg, ds, out = reference
+    assert ds.sizes["scenario"] == N
+    for c in ("initial.eta[0,0]", "initial.eta[2,2]", "faults.blackout.vessels", "faults.blackout.start",
+              "gains.potential.a", "min_distance", "min_distance_time", "collision", "z_inf_max", "q_inf_max",
+              "success", "num_steps", "num_rejected_steps", "reason"):
+        assert c in ds, c
+    assert ds["success"].values.all() and (ds["reason"].values == "").all()
+    assert set(ds["faults.blackout.vessels"].values) <= {"[1]", "[2]", "[3]", "[]"}
+    st = ds["faults.blackout.start"].values
+    assert np.all((st >= 2.0) & (st <= 15.0))
+    a = ds["gains.potential.a"].values
+    assert np.all((a >= 1000.0) & (a <= 6000.0))
+    # an offset of the config's initial eta (80.3) with std 5
+    assert np.all(np.abs(ds["initial.eta[0,0]"].values - 80.3) < 25.0)
+    assert np.all(ds["num_steps"].values > 0)
+    # the CSV and the NetCDF hold the same table
+    import pandas as pd
+
+    df = pd.read_csv(out / "scenarios.csv")
+    assert len(df) == N and df["index"].tolist() == list(range(N))
+    np.testing.assert_array_equal(df["min_distance"].values, ds["min_distance"].values)
+    assert_same_table(load_nc(out / "scenarios.nc"), ds)
+    # the worst run folder: the scenario with the smallest min distance, readable by the other commands
+    worst = sorted((out / "worst").iterdir())
+    i = int(np.argmin(ds["min_distance"].values))
+    assert [w.name for w in worst] == [f"01_scenario{i:06d}"]
+    m = json.loads((worst[0] / "metrics.json").read_text())
+    assert m["min_distance_m"] == pytest.approx(float(ds["min_distance"].values[i]), rel=1e-4)
+    assert load_nc(worst[0] / "trajectory.nc")["eta"].shape == (11, 3, 3)
+    rep = (out / "report.md").read_text()
+    assert "10 of 10 scenarios solved" in rep and "figures/histograms.png" in rep
+    for f in ("histograms.png", "collision_rates.png", "scatter.png", "worst_north_east.png"):
+        assert (out / "figures" / f).stat().st_size > 1000
+
+
+def test_same_table_for_chunk_sizes_1_7_and_n(reference, tmp_path):
+    cfg, ref, _ = reference
+    for chunk in (1, 7):
+        ds = montecarlo(cfg, N, tmp_path / f"c{chunk}", chunk=chunk, worst=0, report=False)
+        assert_same_table(ds, ref)
+        assert len(list((tmp_path / f"c{chunk}" / "chunks").glob("chunk-*.npz"))) == -(-N // chunk)
+    assert_same_table(montecarlo(cfg, N, None, worst=0), ref)  # in memory
+
+
+def test_scenario_depends_only_on_seed_and_index(reference):
+    """Scenario i's draws and results do not depend on its neighbours or its lane."""
+    from formation_jax.experiments.studies import MonteCarloSource, check_study, compute, concat_tables, engine_for
+    from formation_jax.experiments.study import draw, parse_study
+
+    cfg, ref, _ = reference
+    study = parse_study(cfg, n=N)
+    big = parse_study(cfg, n=1000)
+    d5 = draw(study, 5)
+    assert all(np.array_equal(np.asarray(d5[k]), np.asarray(draw(big, 5)[k])) for k in d5)
+    base = check_study(cfg, study)
+    tab = concat_tables(list(compute(MonteCarloSource(cfg, study), [9, 5, 2], base, engine_for(base, 4, 20.0))))
+    for k in ("min_distance", "z_inf_max", "num_steps", "faults.blackout.start"):
+        np.testing.assert_array_equal(tab[k], ref[k].values[[2, 5, 9]])
+    other = parse_study(set_path(cfg, "montecarlo.seed", 8), n=N)
+    assert not np.array_equal(draw(other, 5)["initial.eta"], d5["initial.eta"])
+
+
+@pytest.mark.slow
+def test_two_devices_give_the_same_table(reference, tmp_path):
+    cfg, ref, _ = reference
+    path = write_config(tmp_path / "study.toml", cfg)
+    code = textwrap.dedent(f"""
+        import jax, json
+        assert len(jax.local_devices()) == 2
+        from formation_jax.experiments.montecarlo_study import montecarlo
+        montecarlo({str(path)!r}, {N}, {str(tmp_path / 'out')!r}, worst=0, report=False)
+        print(json.load(open({str(tmp_path / 'out' / 'run.json')!r}))["devices"])
+    """)
+    env = env_for_subprocess(XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.strip().endswith("2")
+    assert_same_table(load_nc(tmp_path / "out" / "scenarios.nc"), ref)
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_two_processes_give_the_same_table(reference, tmp_path):
+    cfg, ref, _ = reference
+    path = write_config(tmp_path / "study.toml", cfg)
+    port = free_port()
+    procs = []
+    for pid in (0, 1):
+        env = env_for_subprocess(FORMATION_JAX_COORDINATOR=f"127.0.0.1:{port}", FORMATION_JAX_NUM_PROCESSES="2",
+                                 FORMATION_JAX_PROCESS_ID=str(pid))
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "formation_jax.cli", "montecarlo", str(path), "--n", str(N), "--out",
+             str(tmp_path / "out"), "--chunk", "3", "--worst", "0", "--no-report", "--quiet"],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    outs = [p.communicate(timeout=900) for p in procs]
+    for p, (o, e) in zip(procs, outs):
+        assert p.returncode == 0, e[-3000:]
+    assert "10 scenarios, 10 solved" in outs[0][0]
+    assert json.loads((tmp_path / "out" / "run.json").read_text())["processes"] == 2
+    assert_same_table(load_nc(tmp_path / "out" / "scenarios.nc"), ref)
+
+
+@pytest.mark.slow
+def test_kill9_then_rerun_equals_uninterrupted(reference, tmp_path):
+    cfg, ref, ref_out = reference
+    path = write_config(tmp_path / "study.toml", cfg)
+    out = tmp_path / "out"
+    args = ("montecarlo", path, "--n", N, "--out", out, "--chunk", 2, "--quiet")
+    r = cli(*args, env=env_for_subprocess(FORMATION_JAX_KILL_AFTER_CHUNKS="1"))
+    assert r.returncode == -9, r.stderr[-2000:]
+    before = {f.name: f.stat().st_mtime_ns for f in (out / "chunks").glob("chunk-*.npz")}
+    assert 1 <= len(before) < 5 and not (out / "scenarios.csv").exists()
+    r = cli(*args)
+    assert r.returncode == 0, r.stderr[-2000:]
+    after = {f.name: f.stat().st_mtime_ns for f in (out / "chunks").glob("chunk-*.npz")}
+    assert len(after) == 5 and all(after[k] == v for k, v in before.items())  # only the missing chunks computed
+    assert (out / "scenarios.csv").read_bytes() == (ref_out / "scenarios.csv").read_bytes()
+    assert (out / "report.md").read_text() == (ref_out / "report.md").read_text()
+    assert_same_table(load_nc(out / "scenarios.nc"), ref)
+
+
+# ----------------------------------------------------------------- failures
+def test_failed_scenario_is_flagged_and_isolated(reference):
+    """A stiff scenario (max_steps) and a NaN initial state in one batch: flagged with
+    their reasons, the others bit-identical to a batch without them."""
+    import equinox as eqx
+
+    from formation_jax.experiments.montecarlo import combine, failure_reasons, stack_designs
+    from formation_jax.experiments.studies import base_of, engine_for
+
+    cfg, _, _ = reference
+    base = base_of(cfg)
+    d0, y0 = base.raw.design, base.raw.y0
+    stiff = eqx.tree_at(lambda d: d.K_d, d0, np.asarray(d0.K_d) * 1e9)
+    y_nan = dict(y0, eta=np.asarray(y0["eta"]).copy())
+    y_nan["eta"][0, 0] = np.nan
+    eng = engine_for(base, 4, 20.0)
+
+    def solve(designs, y0s):
+        static, arrays = stack_designs(designs)
+        _, ys = stack_designs(y0s)
+        return eng.solve(static, combine, arrays, ys)
+
+    bad = solve([d0, stiff, d0, d0], [y0, y0, y0, y_nan])
+    good = solve([d0, d0, d0, d0], [y0, y0, y0, y0])
+    assert bad["success"].tolist() == [True, False, True, False]
+    reasons = failure_reasons(bad["success"], bad["result_code"])
+    assert reasons[1] == "max_steps_reached" and reasons[0] == reasons[2] == ""
+    assert reasons[3] != ""
+    assert np.isnan(bad["metrics"]["min_distance"][[1, 3]]).all()
+    for k in ("min_distance", "z_inf_max", "q_inf_final"):
+        np.testing.assert_array_equal(bad["metrics"][k][[0, 2]], good["metrics"][k][[0, 2]])
+    assert bad["num_steps"][1] == 3000
+
+
+def test_invalid_sample_is_flagged_not_solved(reference):
+    """A draw the builder rejects (a normal tail making a gain negative) becomes a failed
+    row with the builder's sentence."""
+    from formation_jax.experiments.studies import MonteCarloSource, base_of, block_table, build_block
+    from formation_jax.experiments.study import draw, parse_study
+
+    cfg = set_path(reference[0], "montecarlo.vary[3]", {"path": "gains.potential.a", "dist": "normal", "mean": 3000.0, "std": 1400.0})
+    study = parse_study(cfg, n=400)
+    i = next(i for i in range(400) if draw(study, i)["gains.potential.a"] < 0)
+    base = base_of(cfg)
+    _, _, _, rows, errors = build_block(MonteCarloSource(cfg, study), [0, i], base)
+    assert errors[0] == "" and errors[1].startswith("invalid_config: gains.potential.a = ")
+    out = {"success": np.array([True, True]), "result_code": np.array([0, 0]), "num_steps": np.array([5, 5]),
+           "num_rejected_steps": np.array([0, 0]), "metrics": {"min_distance": np.array([1.0, 2.0])}}
+    tab = block_table(MonteCarloSource(cfg, study), [0, i], rows, errors, out)
+    assert tab["success"].tolist() == [True, False] and np.isnan(tab["min_distance"][1])
+    assert tab["reason"][1].startswith("invalid_config") and tab["result_code"][1] == -1
+
+
+# ------------------------------------------------------------ known answers
+def test_wilson_interval_values():
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.27753), abs=1e-5)
+    assert wilson_interval(10, 10) == pytest.approx((0.72247, 1.0), abs=1e-5)
+    assert wilson_interval(5, 10) == pytest.approx((0.23659, 0.76341), abs=1e-5)
+
+
+def test_collision_rate_known_answers(reference, tmp_path):
+    cfg = reference[0]
+    # safety distance above the formation spacing (80 m): every scenario collides
+    ds = montecarlo(cfg, N, tmp_path / "all", overrides=["montecarlo.safety_distance=1000.0"], worst=0)
+    assert ds["collision"].values.tolist() == [1.0] * N
+    assert "10/10 = 100.0 % (95 % Wilson interval 72.2 to 100.0 %)" in (tmp_path / "all" / "report.md").read_text()
+    # no vessel fails (the inert fault): none comes within 20 m
+    cfg0 = set_path(cfg, "montecarlo.vary[1].values", [[]])
+    ds = montecarlo(cfg0, N, tmp_path / "none", worst=0)
+    assert ds["collision"].values.tolist() == [0.0] * N and np.all(ds["min_distance"].values > 20.0)
+    rep = (tmp_path / "none" / "report.md").read_text()
+    assert "0/10 = 0.0 % (95 % Wilson interval 0.0 to 27.8 %)" in rep
+    assert "| [] | 10 | 0 | 0.0 % | 0.0 - 27.8 % |" in rep
+
+
+# --------------------------------------------------------------- bad inputs
+BAD = [
+    ("vary[0].dist", "gauss", None, "montecarlo.vary[0].dist = 'gauss' is not valid; expected one of"),
+    ("n", -3, None, "n = -3 must be a positive whole number"),
+    (None, None, ["--n", "0"], "n = 0 must be a positive whole number"),
+    ("vary[2].low", 30.0, None, "low = 30 is above high = 15; expected low <= high"),
+    ("vary[1].values", [[1], [4]], None, "faults.blackout.vessels = [4] must list vessel numbers from 1 to 3"),
+    ("vary[3].path", "gains.Kd", None, "gains.Kd is not a known key"),
+    ("vary[0].path", "initial.eta[5]", None, "initial.eta[5] does not exist"),
+    ("vary[3].low", 0.0, None, "dist = 'loguniform' needs low > 0"),
+    ("worst_metric", "speed", None, "montecarlo.worst_metric = 'speed' is not a metric"),
+    ("vary[2].path", "simulation.t_final", None, "the output times (simulation.t_start, t_final, dt_save) differ"),
+]
+
+
+@pytest.mark.parametrize("key,value,extra,message", BAD, ids=[b[3][:30] for b in BAD])
+def test_bad_montecarlo_section(tmp_path, capsys, key, value, extra, message):
+    cfg = study_config()
+    if key is not None:
+        cfg = set_path(cfg, f"montecarlo.{key}", value)
+    path = write_config(tmp_path / "bad.toml", cfg)
+    args = ["montecarlo", str(path), "--out", str(tmp_path / "out"), "--quiet"] + (extra or ["--n", "4"])
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err  # one sentence
+    assert not (tmp_path / "out").exists()  # nothing computed, nothing written
+
+
+def test_folder_of_another_study_is_refused(reference, capsys):
+    cfg, _, out = reference
+    path = write_config(out.parent / "other.toml", cfg)
+    before = sorted(p.name for p in (out / "chunks").iterdir())
+    assert main(["montecarlo", str(path), "--n", str(N), "--out", str(out), "--seed", "8", "--quiet"]) == 2
+    assert "made from another config, seed, n or width; use a new --out folder" in capsys.readouterr().err
+    assert sorted(p.name for p in (out / "chunks").iterdir()) == before
+
+
+# --------------------------------------------------------------------- sweep
+def test_sweep_grid_point_equals_the_single_run(reference, tmp_path, capsys):
+    from formation_jax.cases import build_scenario
+    from formation_jax.pipeline import run
+
+    cfg = reference[0]
+    path = write_config(tmp_path / "study.toml", cfg)
+    out = tmp_path / "sweep"
+    rc = main(["sweep", str(path), "--grid", "gains.potential.a=2000:4000:2", "--grid", "gains.K_d[0]=5e4:8e4:2",
+               "--out", str(out), "--metric", "z_inf_max", "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    import pandas as pd
+
+    df = pd.read_csv(out / "sweep.csv")
+    assert df[["gains.potential.a", "gains.K_d[0]"]].values.tolist() == [[2000, 5e4], [2000, 8e4], [4000, 5e4], [4000, 8e4]]
+    assert (out / "sweep_z_inf_max.png").stat().st_size > 1000
+    row = df.iloc[2]
+    single = set_path(set_path(cfg, "gains.potential.a", 4000.0), "gains.K_d[0]", 5e4)
+    single.pop("montecarlo")
+    m = run(build_scenario(single, dumps(single))).metrics
+    assert row["z_inf_max"] == pytest.approx(m["z_inf_max"], rel=1e-5)
+    assert row["q_inf_final"] == pytest.approx(m["q_inf_final"], rel=1e-4)
+    assert row["min_distance"] == pytest.approx(m["min_distance_m"], rel=1e-5)
+    # the neighbouring grid points differ by much more than that
+    assert abs(df.iloc[0]["q_inf_final"] - m["q_inf_final"]) > 1e-2 * abs(m["q_inf_final"])
+
+
+def test_sweep_bad_grid(tmp_path, capsys):
+    path = write_config(tmp_path / "study.toml", study_config())
+    assert main(["sweep", str(path), "--grid", "gains.potential.aa=1:2:2", "--out", str(tmp_path / "o")]) == 2
+    assert "gains.potential.aa does not exist in the config" in capsys.readouterr().err
+    assert main(["sweep", str(path), "--grid", "gains.potential.a=5:2:2", "--out", str(tmp_path / "o")]) == 2
+    assert "low = 5 is above high = 2" in capsys.readouterr().err
