@@ -180,10 +180,11 @@ def parse_study(cfg: dict, n: int | None = None, seed: int | None = None, requir
     sec = Section(cfg["montecarlo"], "montecarlo")
     base = {k: v for k, v in cfg.items() if k != "montecarlo"}
     n_cfg = sec.number("n", None, integer=True) if sec.has("n") else None
+    for v, where in ((n_cfg, "montecarlo.n"), (n, "--n")):
+        if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v <= 0):
+            raise ConfigError(f"{where}: n = {v!r} must be a positive whole number of scenarios")
     if n is None:
         n = n_cfg
-    if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n <= 0):
-        raise ConfigError(f"n = {n!r} must be a positive whole number of scenarios")
     seed_v = sec.number("seed", 0, integer=True, nonneg=True)
     if seed is not None:
         if not isinstance(seed, int) or seed < 0:
