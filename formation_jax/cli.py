@@ -44,10 +44,17 @@ def _err(msg):
 
 def cmd_validate(args):
     from .cases import load_scenario
+    from .config import load_config
 
     for c in args.configs:
         sc = load_scenario(c)
-        print(f"{c}: ok ({sc.design_name}, case {sc.case}, {len(sc.ts)} output times, solver {sc.settings.solver})")
+        extra = ""
+        if "montecarlo" in load_config(c)[0]:
+            from .experiments.montecarlo_study import prepare
+
+            _, study, _ = prepare(c)
+            extra = f"; [montecarlo]: {len(study.items)} varied values, n = {study.n}"
+        print(f"{c}: ok ({sc.design_name}, case {sc.case}, {len(sc.ts)} output times, solver {sc.settings.solver}{extra})")
     return EXIT_OK
 
 

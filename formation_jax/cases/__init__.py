@@ -55,8 +55,9 @@ def case_module(design_name: str):
 
 
 def build_scenario(cfg: dict, text: str = "") -> Scenario:
-    """Validate a parsed config (dict) and build its Scenario."""
-    sec = Section(cfg, "")
+    """Validate a parsed config (dict) and build its Scenario. A [montecarlo] section
+    (a study over this config, experiments.study) is ignored here."""
+    sec = Section({k: v for k, v in cfg.items() if k != "montecarlo"}, "")
     name = sec.string("design", choices=tuple(DESIGNS))
     sc = case_module(name).build(sec, text)
     sc.design = as_arrays(sc.design)

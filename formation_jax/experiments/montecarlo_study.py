@@ -92,10 +92,11 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
     another study) and the table, the K worst runs and the report are written there."""
     from .distributed import Processes, init_from_env
 
+    # jax.distributed must start before anything touches the XLA backend (building a scenario does)
+    procs = processes or (init_from_env() if out is not None else Processes())
     cfg, study, base = prepare(config, n, seed=seed, overrides=overrides, worst=worst, worst_metric=worst_metric)
     if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
         raise ConfigError(f"--chunk {chunk!r} must be a positive whole number")
-    procs = processes or (init_from_env() if out is not None else Processes())
     source = MonteCarloSource(cfg, study)
     engine = engine_for(base, study.width, study.safety_distance, devices)
     store = None
