@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .metrics import solver_stats
+from .metrics import solver_stats, summarize
 from .results import to_dataset, write_netcdf
-from .simulate import failure_reason, signals, simulate
+from .simulate import failure_reason, observations, signals, simulate
 
 
 class SolveFailed(RuntimeError):
@@ -33,31 +33,59 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
 
     With check=True a failed solve raises SolveFailed naming the reason.
     """
-    traj = simulate(scenario.design, scenario.y0, scenario.ts, scenario.settings, progress=progress)
+    if progress:  # a progress bar is a host callback: the ordinary jit path
+        traj = simulate(scenario.design, scenario.y0, scenario.ts, scenario.settings, progress=True)
+        sig = None
+    else:  # solve + signals exported once per scenario structure and cached on disk (formation_jax.aot)
+        from .aot import solve_and_signals
+
+        traj, sig, _ = solve_and_signals(scenario.design, scenario.y0, scenario.ts, scenario.settings)
     if check and not bool(np.asarray(traj.success)):
         raise SolveFailed(f"{scenario.case}: {failure_reason(traj)}")
-    sig = signals(scenario.design, traj)
+    if sig is None:
+        sig = signals(scenario.design, traj)
     ds = to_dataset(scenario, traj, sig)
     m = scenario.module.metrics(scenario, ds)
+    m.update(safety_metrics(scenario, traj))
     m["solver"] = solver_stats(traj, scenario.settings)
     ds.attrs["metrics"] = json.dumps(m)
     return RunResult(ds, m, traj)
 
 
+def safety_metrics(scenario, traj) -> dict:
+    """metrics.SafetySummary of a single run, by the same code a batch runs inside its solve."""
+    obs = observations(scenario.design, traj)
+    opts = scenario.options
+    s = summarize(traj.ts, obs, scenario.design.faults, opts.get("safety_distance", 10.0), opts["coordination_threshold"])
+    return s.as_dict()
+
+
 def write_outputs(scenario, result: RunResult, outdir, plots: bool = True) -> list[str]:
-    """Write trajectory.nc, metrics.json, config.toml and figures into `outdir`, atomically:
-    everything goes to a temporary folder beside it that is renamed at the end."""
+    """Write trajectory.nc, metrics.json, config.toml (the config that made the run) and
+    figures into `outdir`, atomically (see write_folder)."""
+    files = []
+
+    def fill(tmp):
+        write_netcdf(result.dataset, tmp / "trajectory.nc")
+        (tmp / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+        (tmp / "config.toml").write_text(scenario.config_text)
+        if plots:
+            files.extend(scenario.module.figures(scenario, result.dataset, tmp))
+
+    outdir = write_folder(outdir, fill)
+    return [str(outdir / Path(f).name) for f in files]
+
+
+def write_folder(outdir, fill) -> Path:
+    """Make the folder `outdir` atomically: `fill(tmp)` writes everything into a temporary
+    folder beside it, which is renamed to `outdir` at the end (replacing an old one).
+    If `fill` raises, nothing is left on disk."""
     outdir = Path(outdir)
     parent = outdir.parent if str(outdir.parent) else Path(".")
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=parent))
     try:
-        write_netcdf(result.dataset, tmp / "trajectory.nc")
-        (tmp / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
-        (tmp / "config.toml").write_text(scenario.config_text)
-        files = []
-        if plots:
-            files = scenario.module.figures(scenario, result.dataset, tmp)
+        fill(tmp)
         if outdir.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old-", dir=parent))
             os.rename(outdir, old / "x")
@@ -68,4 +96,4 @@ def write_outputs(scenario, result: RunResult, outdir, plots: bool = True) -> li
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return [str(outdir / Path(f).name) for f in files]
+    return outdir

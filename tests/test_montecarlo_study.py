@@ -17,7 +17,8 @@ import pytest
 
 from formation_jax.cli import main
 from formation_jax.config import ConfigError, load_config
-from formation_jax.configpath import dumps, set_path
+from formation_jax.config import dump_toml as dumps
+from formation_jax.configpath import set_path
 from formation_jax.experiments.montecarlo_study import montecarlo
 from formation_jax.experiments.statistics import wilson_interval
 
@@ -31,13 +32,13 @@ def study_config():
     cfg["simulation"].update(t_final=20.0, dt_save=2.0, rtol=1e-6, atol=1e-6, max_steps=3000)
     cfg["formation"].pop("steps")
     cfg["speed"].pop("steps")
-    cfg["faults"] = {"blackout": {"vessels": [1], "start": 5.0}}
+    cfg["faults"] = [{"kind": "blackout", "vessels": [1], "start": 5.0}]
     cfg["montecarlo"] = {
         "seed": 7, "width": 4, "chunk": 3, "safety_distance": 20.0, "worst": 1,
         "vary": [
             {"path": "initial.eta", "dist": "normal", "std": [5.0, 5.0, 0.1], "add": True},
-            {"path": "faults.blackout.vessels", "dist": "choice", "values": [[1], [2], [3], []]},
-            {"path": "faults.blackout.start", "dist": "uniform", "low": 2.0, "high": 15.0},
+            {"path": "faults[0].vessels", "dist": "choice", "values": [[1], [2], [3], []]},
+            {"path": "faults[0].start", "dist": "uniform", "low": 2.0, "high": 15.0},
             {"path": "gains.potential.a", "dist": "loguniform", "low": 1000.0, "high": 6000.0},
         ],
     }
@@ -89,13 +90,14 @@ def load_nc(path):
 def test_table_columns_and_values(reference):
     cfg, ds, out = reference
     assert ds.sizes["scenario"] == N
-    for c in ("initial.eta[0,0]", "initial.eta[2,2]", "faults.blackout.vessels", "faults.blackout.start",
-              "gains.potential.a", "min_distance", "min_distance_time", "collision", "z_inf_max", "q_inf_max",
-              "success", "num_steps", "num_rejected_steps", "reason"):
+    for c in ("initial.eta[0,0]", "initial.eta[2,2]", "faults[0].vessels", "faults[0].start",
+              "gains.potential.a", "min_distance", "min_distance_time", "min_distance_pair_1", "collision",
+              "peak_formation_error_after_fault", "peak_path_error_after_fault", "recoordination_time",
+              "control_effort", "time_at_limit", "success", "num_steps", "num_rejected_steps", "reason"):
         assert c in ds, c
     assert ds["success"].values.all() and (ds["reason"].values == "").all()
-    assert set(ds["faults.blackout.vessels"].values) <= {"[1]", "[2]", "[3]", "[]"}
-    st = ds["faults.blackout.start"].values
+    assert set(ds["faults[0].vessels"].values) <= {"[1]", "[2]", "[3]", "[]"}
+    st = ds["faults[0].start"].values
     assert np.all((st >= 2.0) & (st <= 15.0))
     a = ds["gains.potential.a"].values
     assert np.all((a >= 1000.0) & (a <= 6000.0))
@@ -114,7 +116,7 @@ def test_table_columns_and_values(reference):
     i = int(np.argmin(ds["min_distance"].values))
     assert [w.name for w in worst] == [f"01_scenario{i:06d}"]
     m = json.loads((worst[0] / "metrics.json").read_text())
-    assert m["min_distance_m"] == pytest.approx(float(ds["min_distance"].values[i]), rel=1e-4)
+    assert m["min_distance"] == pytest.approx(float(ds["min_distance"].values[i]), rel=1e-4)
     assert load_nc(worst[0] / "trajectory.nc")["eta"].shape == (11, 3, 3)
     rep = (out / "report.md").read_text()
     assert "10 of 10 scenarios solved" in rep and "figures/histograms.png" in rep
@@ -143,7 +145,7 @@ def test_scenario_depends_only_on_seed_and_index(reference):
     assert all(np.array_equal(np.asarray(d5[k]), np.asarray(draw(big, 5)[k])) for k in d5)
     base = check_study(cfg, study)
     tab = concat_tables(list(compute(MonteCarloSource(cfg, study), [9, 5, 2], base, engine_for(base, 4, 20.0))))
-    for k in ("min_distance", "z_inf_max", "num_steps", "faults.blackout.start"):
+    for k in ("min_distance", "peak_formation_error_after_fault", "num_steps", "faults[0].start"):
         np.testing.assert_array_equal(tab[k], ref[k].values[[2, 5, 9]])
     other = parse_study(set_path(cfg, "montecarlo.seed", 8), n=N)
     assert not np.array_equal(draw(other, 5)["initial.eta"], d5["initial.eta"])
@@ -242,7 +244,7 @@ def test_failed_scenario_is_flagged_and_isolated(reference):
     assert reasons[1] == "max_steps_reached" and reasons[0] == reasons[2] == ""
     assert reasons[3] != ""
     assert np.isnan(bad["metrics"]["min_distance"][[1, 3]]).all()
-    for k in ("min_distance", "z_inf_max", "q_inf_final"):
+    for k in ("min_distance", "peak_formation_error_after_fault", "control_effort"):
         np.testing.assert_array_equal(bad["metrics"][k][[0, 2]], good["metrics"][k][[0, 2]])
     assert bad["num_steps"][1] == 3000
 
@@ -294,7 +296,7 @@ BAD = [
     ("n", -3, None, "n = -3 must be a positive whole number"),
     (None, None, ["--n", "0"], "n = 0 must be a positive whole number"),
     ("vary[2].low", 30.0, None, "low = 30 is above high = 15; expected low <= high"),
-    ("vary[1].values", [[1], [4]], None, "faults.blackout.vessels = [4] must list vessel numbers from 1 to 3"),
+    ("vary[1].values", [[1], [4]], None, "faults[0].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
     ("vary[3].path", "gains.Kd", None, "gains.Kd is not a known key"),
     ("vary[0].path", "initial.eta[5]", None, "initial.eta[5] does not exist"),
     ("vary[3].low", 0.0, None, "dist = 'loguniform' needs low > 0"),
@@ -335,22 +337,21 @@ def test_sweep_grid_point_equals_the_single_run(reference, tmp_path, capsys):
     path = write_config(tmp_path / "study.toml", cfg)
     out = tmp_path / "sweep"
     rc = main(["sweep", str(path), "--grid", "gains.potential.a=2000:4000:2", "--grid", "gains.K_d[0]=5e4:8e4:2",
-               "--out", str(out), "--metric", "z_inf_max", "--quiet"])
+               "--out", str(out), "--metric", "peak_formation_error_after_fault", "--quiet"])
     assert rc == 0, capsys.readouterr().err
     import pandas as pd
 
     df = pd.read_csv(out / "sweep.csv")
     assert df[["gains.potential.a", "gains.K_d[0]"]].values.tolist() == [[2000, 5e4], [2000, 8e4], [4000, 5e4], [4000, 8e4]]
-    assert (out / "sweep_z_inf_max.png").stat().st_size > 1000
+    assert (out / "sweep_peak_formation_error_after_fault.png").stat().st_size > 1000
     row = df.iloc[2]
     single = set_path(set_path(cfg, "gains.potential.a", 4000.0), "gains.K_d[0]", 5e4)
     single.pop("montecarlo")
     m = run(build_scenario(single, dumps(single))).metrics
-    assert row["z_inf_max"] == pytest.approx(m["z_inf_max"], rel=1e-5)
-    assert row["q_inf_final"] == pytest.approx(m["q_inf_final"], rel=1e-4)
-    assert row["min_distance"] == pytest.approx(m["min_distance_m"], rel=1e-5)
+    for k in ("peak_formation_error_after_fault", "peak_path_error_after_fault", "min_distance", "control_effort"):
+        assert row[k] == pytest.approx(m[k], rel=1e-5), k
     # the neighbouring grid points differ by much more than that
-    assert abs(df.iloc[0]["q_inf_final"] - m["q_inf_final"]) > 1e-2 * abs(m["q_inf_final"])
+    assert abs(df.iloc[0]["peak_formation_error_after_fault"] - m["peak_formation_error_after_fault"]) > 1e-2 * m["peak_formation_error_after_fault"]
 
 
 def test_sweep_bad_grid(tmp_path, capsys):

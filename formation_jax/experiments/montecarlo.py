@@ -53,17 +53,6 @@ def inter_vessel_distance_min(eta):
     return jnp.min(inter_vessel_distances(eta))
 
 
-def closest_approach(ts, eta):
-    """(min distance, its time, the pair (2,) 1-based) over the saved times."""
-    d = inter_vessel_distances(eta)
-    r = eta.shape[1]
-    iu, ju = np.triu_indices(r, 1)
-    k = jnp.argmin(d.reshape(-1))
-    kt, kp = jnp.divmod(k, d.shape[1])
-    pair = jnp.stack([jnp.asarray(iu)[kp], jnp.asarray(ju)[kp]]) + 1
-    return d.reshape(-1)[k], ts[kt], pair
-
-
 def default_summary(design, traj) -> dict:
     """Per-scenario scalars: final and max inf-norm of each of the design's error
     signals (ClassVar `error_signals`), and the minimum inter-vessel distance."""
@@ -86,33 +75,54 @@ def status(traj) -> dict:
     }
 
 
-def study_summary(design, y0, ts, settings, safety_distance) -> dict:
-    """One scenario's solve and its safety summary: {status..., "metrics": {name: scalar},
-    "final": state at the end}. The one place that says how a study summarizes a
-    solve (to become simulate.solve_summary's RunSummary, computed during the solve)."""
-    tr = solve(design, y0, ts, settings)
-    m = default_summary(design, tr)
-    dmin, tmin, pair = closest_approach(tr.ts, tr.ys["eta"])
-    m["min_distance"] = dmin
-    m["min_distance_time"] = tmin
-    m["min_distance_pair_1"] = pair[0].astype(float)
-    m["min_distance_pair_2"] = pair[1].astype(float)
-    m["collision"] = (dmin < safety_distance).astype(float)
-    return {**status(tr), "metrics": m, "final": jax.tree_util.tree_map(lambda x: x[-1], tr.ys)}
+def fault_time(design):
+    """The earliest start among the design's faults, whether or not they touch a vessel
+    (inf without faults): the window of the after-fault metrics, so that a scenario
+    whose sampled fault is inert (vessels = []) is measured over the same window as
+    one whose fault acts."""
+    items = getattr(getattr(design, "faults", None), "items", ())
+    if not items:
+        return None
+    return jnp.min(jnp.stack([jnp.asarray(f.start, float) for f in items]))
 
 
-def summary_fields(design) -> list[str]:
-    """The metric names study_summary returns for `design` (to become metrics.SUMMARY_FIELDS)."""
-    names = ["min_distance", "min_distance_time", "min_distance_pair_1", "min_distance_pair_2", "collision"]
-    for name in getattr(design, "error_signals", ()):
-        names += [f"{name}_inf_final", f"{name}_inf_max"]
-    return names
+class StudySummary(eqx.Module):
+    """One scenario's solve and its safety summary (simulate.solve_summary, accumulated
+    during the solve: memory per scenario does not grow with the output times):
+    {success, result_code, num_steps, num_rejected_steps, "metrics": {name: scalar},
+    "final": the state at the end}. Metrics are named by metrics.SUMMARY_FIELDS, the
+    pair as min_distance_pair_1/2, booleans as 0/1 (NaN where the solve failed)."""
+
+    coordination_threshold: float = eqx.field(static=True, default=0.1)
+
+    def __call__(self, design, y0, ts, settings, safety_distance):
+        from ..metrics import SUMMARY_FIELDS
+        from ..simulate import solve_summary
+
+        rs = solve_summary(design, y0, ts, settings, safety_distance=safety_distance,
+                           coordination_threshold=self.coordination_threshold, after=fault_time(design))
+        m = {}
+        for name in SUMMARY_FIELDS:
+            v = getattr(rs.summary, name)
+            if name == "min_distance_pair":
+                m["min_distance_pair_1"], m["min_distance_pair_2"] = v[0].astype(float), v[1].astype(float)
+            else:
+                m[name] = jnp.asarray(v).astype(float)
+        return {"success": rs.success, "result_code": rs.result_code, "num_steps": rs.num_steps,
+                "num_rejected_steps": rs.num_rejected_steps, "metrics": m, "final": rs.final_state}
 
 
-def peak_formation_metric(design) -> str:
-    """The metric the reports show as the peak formation error."""
-    sig = getattr(design, "error_signals", ())
-    return f"{sig[0]}_inf_max" if sig else "min_distance"
+def summary_fields(design=None) -> list[str]:
+    """The metric columns of a study table (metrics.SUMMARY_FIELDS, the pair as two columns)."""
+    from ..metrics import SUMMARY_FIELDS
+
+    out = []
+    for name in SUMMARY_FIELDS:
+        out += ["min_distance_pair_1", "min_distance_pair_2"] if name == "min_distance_pair" else [name]
+    return out
+
+
+PEAK_FORMATION = "peak_formation_error_after_fault"
 
 
 class TrajectorySummary(eqx.Module):
@@ -236,7 +246,7 @@ class Engine:
     """Solves blocks of scenarios: `width` lanes per device over `devices` (default: the
     local devices)."""
 
-    def __init__(self, ts, settings: SolverSettings, width: int = 16, devices=None, summary=study_summary,
+    def __init__(self, ts, settings: SolverSettings, width: int = 16, devices=None, summary=StudySummary(),
                  safety_distance: float = 0.0):
         self.devices = list(devices) if devices is not None else jax.local_devices()
         self.width = int(width)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .montecarlo import peak_formation_metric
+from .montecarlo import PEAK_FORMATION
 from .statistics import rate, spearman
 from .studystore import atomic_write_text
 
@@ -101,7 +101,7 @@ def write_report(ds, study, base, out, worst_dirs) -> Path:
     n = ds.sizes["scenario"]
     ok = ds["success"].values.astype(bool)
     design = base.scenario.design
-    peak = peak_formation_metric(design)
+    peak = PEAK_FORMATION
     metric = study.worst_metric
     L = [f"# Monte Carlo study: {base.scenario.case} ({base.scenario.design_name})", ""]
     L += [f"{base.scenario.title}", ""]
@@ -163,7 +163,7 @@ def write_report(ds, study, base, out, worst_dirs) -> Path:
         ax.set_ylabel("scenarios")
         ax.grid(True, lw=0.3)
     axes[0].set_title("minimum distance between two vessels", fontsize=9)
-    axes[1].set_title(f"peak formation error ({peak})", fontsize=9)
+    axes[1].set_title("peak formation error after the fault", fontsize=9)
     P.save(fig, figs / "histograms.png")
     L.append("![histograms](figures/histograms.png)")
     for name in ("min_distance", peak):

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
-from .montecarlo import peak_formation_metric, summary_fields
+from .montecarlo import summary_fields
 from .studies import MonteCarloSource, check_study, engine_for, run_source, to_dataset
 from .study import SMALLER_IS_WORSE, Study, parse_study
 from .studystore import StudyDir, atomic_write_bytes, atomic_write_text
@@ -32,15 +32,15 @@ REPORT_ONLY = ("n", "chunk", "worst", "worst_metric", "fault_time")
 
 
 def load(config, overrides=()) -> tuple[dict, str]:
-    """A config path or dict (+ --set overrides) -> (dict, text)."""
+    """A config path (extends resolved) or dict, with --set overrides -> (dict, text)."""
     import copy
 
-    from ..configpath import apply_overrides, dumps, load_config_with_overrides
+    from ..config import apply_overrides, dump_toml, load_config
 
     if isinstance(config, dict):
-        cfg = apply_overrides(copy.deepcopy(config), overrides)
-        return cfg, dumps(cfg)
-    return load_config_with_overrides(config, overrides)
+        cfg = apply_overrides(copy.deepcopy(config), list(overrides))
+        return cfg, dump_toml(cfg)
+    return load_config(config, list(overrides))
 
 
 def identity(kind: str, cfg: dict, **extra) -> dict:
@@ -141,7 +141,7 @@ def rerun_worst(source, ds, study: Study, folder: Path, progress=False) -> list[
     [(rank, scenario, folder)]. Folders already written (by an earlier, interrupted
     run of the same study) are kept."""
     from ..cases import build_scenario
-    from ..configpath import dumps
+    from ..config import dump_toml as dumps
     from ..pipeline import run, write_outputs
 
     out = []

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import ConfigError, Section
-from .montecarlo import Engine, combine, failure_reasons, stack_designs
+from .montecarlo import Engine, StudySummary, combine, failure_reasons, stack_designs
 from .study import Study, apply, draw, item_where, probe_configs, row_values
 
 STATUS = ("success", "num_steps", "num_rejected_steps", "result_code", "reason")
@@ -143,14 +143,14 @@ class GridSource:
         return [p for p, _ in self.axes]
 
     def config_for(self, i: int):
-        from ..configpath import set_path_inplace
+        from ..configpath import set_path
 
-        conf = copy.deepcopy(strip_study(self.cfg))
+        conf = strip_study(self.cfg)
         idx = np.unravel_index(int(i), self.shape)
         row = {}
         for (path, values), k in zip(self.axes, idx):
             v = float(values[k])
-            set_path_inplace(conf, path, v)
+            conf = set_path(conf, path, v)
             row[path] = v
         return conf, row
 
@@ -218,7 +218,9 @@ def compute(source, indices, base: Base, engine: Engine, on_block=None):
 
 
 def engine_for(base: Base, width: int, safety_distance: float, devices=None) -> Engine:
-    return Engine(base.scenario.ts, base.scenario.settings, width=width, devices=devices, safety_distance=safety_distance)
+    summary = StudySummary(float(base.scenario.options.get("coordination_threshold", 0.1)))
+    return Engine(base.scenario.ts, base.scenario.settings, width=width, devices=devices, summary=summary,
+                  safety_distance=safety_distance)
 
 
 def progress_bar(total, initial, enabled, desc):

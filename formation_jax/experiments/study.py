@@ -8,7 +8,7 @@
     worst_metric = "min_distance"
     chunk = 64                  # scenarios per chunk file (resume granularity)
     width = 16                  # scenarios per device in one vmapped solve
-    fault_time = "faults.blackout.start"   # the parameter binned in the report (default: the first *.start)
+    fault_time = "faults[0].start"   # the parameter binned in the report (default: the first *.start)
 
     [[montecarlo.vary]]
     path = "initial.eta"        # any config path (configpath)
@@ -16,10 +16,10 @@
     mean = 0.0                  # normal: mean, std; uniform/loguniform: low, high;
     std = [5.0, 5.0, 0.1]       #   each a number or an array broadcast to the value's shape
     add = true                  # the draw is an offset added to the config's value
-    # relative_to = "faults.blackout.start"   # the draw is added to that (sampled) value: a duration
+    # relative_to = "faults[0].start"   # the draw is added to that (sampled) value: a duration
 
     [[montecarlo.vary]]
-    path = "faults.blackout.vessels"
+    path = "faults[0].vessels"
     dist = "choice"
     values = [[1], [2], [3], []]   # which vessel fails, or none
     # weights = [1, 1, 1, 1]
@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import ConfigError, Section, parse_number
-from ..configpath import format_path, get_path, has_path, parse_path, set_path_inplace
+from ..configpath import format_path, get_path, has_path, parse_path, set_path
 
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
 SMALLER_IS_WORSE = ("min_distance",)
@@ -251,7 +251,7 @@ def apply(study: Study, cfg: dict, draws: dict) -> tuple[dict, dict]:
             elif it.relative_to is not None:
                 v = _numeric(get_path(out, it.relative_to), it.relative_to) + v
             v = v.tolist() if v.ndim else float(v)
-        set_path_inplace(out, it.path, v)
+        out = set_path(out, it.path, v)
         applied[it.path] = v
     return out, applied
 
