@@ -17,6 +17,7 @@ chunk by chunk, and written as a table, the K worst runs and a report.
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -103,7 +104,8 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
     if out is not None:
         ident = identity("montecarlo", cfg, n=study.n, seed=study.seed, width=study.width)
         store = StudyDir(out, ident, chunk or study.chunk, kind="Monte Carlo study").open(procs)
-    table, elapsed = run_source(source, base, engine, store, processes=procs, progress=progress, desc="montecarlo")
+    t_start = time.perf_counter()
+    table, timing = run_source(source, base, engine, store, processes=procs, progress=progress, desc="montecarlo")
     if table is None:
         return None
     ds = to_dataset(table, attrs={
@@ -119,8 +121,10 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
             from .montecarlo_report import write_report
 
             write_report(ds, study, base, out, worst_dirs)
-        run = {"compute_s": elapsed, "computed_scenarios": None, "devices": len(engine.devices),
-               "processes": procs.count, "block": engine.block}
+        timing["outputs_s"] = time.perf_counter() - t_start - timing["compute_s"]
+        rate = timing["scenarios"] / timing["compute_s"] if timing["compute_s"] > 0 else float("nan")
+        run = {**timing, "scenarios_per_s": rate, "devices": len(engine.devices), "processes": procs.count,
+               "block": engine.block, "mode": engine.mode, "note": "timings of process 0 and of this run only"}
         atomic_write_text(out / "run.json", json.dumps(run, indent=1) + "\n")
     return ds
 

@@ -204,13 +204,21 @@ def concat_tables(tables: list[dict]) -> dict:
     return {k: v[order] for k, v in out.items()}
 
 
-def compute(source, indices, base: Base, engine: Engine, on_block=None):
-    """Solve scenarios `indices` block by block; yields each block's table (and calls on_block(n))."""
+def compute(source, indices, base: Base, engine: Engine, on_block=None, timing=None):
+    """Solve scenarios `indices` block by block; yields each block's table (and calls
+    on_block(n)); adds the seconds spent building and solving to `timing`."""
     indices = list(indices)
+    timing = {} if timing is None else timing
     for lo in range(0, len(indices), engine.block):
         idx = indices[lo : lo + engine.block]
+        t0 = time.perf_counter()
         static, arrays, y, rows, errors = build_block(source, idx, base)
+        t1 = time.perf_counter()
         out = engine.solve(static, combine, arrays, y)
+        t2 = time.perf_counter()
+        timing["build_s"] = timing.get("build_s", 0.0) + t1 - t0
+        timing["solve_s"] = timing.get("solve_s", 0.0) + t2 - t1
+        timing["scenarios"] = timing.get("scenarios", 0) + len(idx)
         tab = block_table(source, idx, rows, errors, out)
         if on_block is not None:
             on_block(len(idx))
@@ -233,17 +241,20 @@ def run_source(source, base: Base, engine: Engine, store=None, chunk: int = 64, 
                desc="scenarios"):
     """Compute the source's scenarios; with a StudyDir `store`, only the chunks it does not
     hold, this process's share of them, each chunk written as soon as it is complete.
-    Returns (table dict or None on processes other than 0, seconds spent computing)."""
+    Returns (table dict or None on processes other than 0, timing: this process's seconds
+    of building, solving (incl. compilation) and in all, and the scenarios it computed)."""
     from .distributed import Processes
 
     procs = processes or Processes()
     N = source.n
     t0 = time.perf_counter()
+    timing = {"build_s": 0.0, "solve_s": 0.0, "scenarios": 0}
     if store is None:
         bar = progress_bar(N, 0, progress, desc)
-        tabs = list(compute(source, range(N), base, engine, on_block=bar.update))
+        tabs = list(compute(source, range(N), base, engine, on_block=bar.update, timing=timing))
         bar.close()
-        return concat_tables(tabs), time.perf_counter() - t0
+        timing["compute_s"] = time.perf_counter() - t0
+        return concat_tables(tabs), timing
     C = store.chunk
     n_chunks = (N + C - 1) // C
     done = store.done_chunks()
@@ -254,18 +265,18 @@ def run_source(source, base: Base, engine: Engine, store=None, chunk: int = 64, 
         bar.set_postfix_str(f"process {procs.index + 1}/{procs.count}")
     pending: dict[int, list] = {}
     need = {c: min((c + 1) * C, N) - c * C for c in mine}
-    for tab in compute(source, todo, base, engine, on_block=bar.update):
+    for tab in compute(source, todo, base, engine, on_block=bar.update, timing=timing):
         for c in np.unique(tab["index"] // C):
             sel = tab["index"] // C == c
             pending.setdefault(int(c), []).append({k: v[sel] for k, v in tab.items()})
             if sum(len(t["index"]) for t in pending[int(c)]) == need[int(c)]:
                 store.write_chunk(int(c), concat_tables(pending.pop(int(c))))
     bar.close()
-    elapsed = time.perf_counter() - t0
+    timing["compute_s"] = time.perf_counter() - t0
     procs.barrier(f"formation_jax_chunks_{store.identity_hash[:16]}")
     if procs.index != 0:
-        return None, elapsed
-    return store.load_table(N), elapsed
+        return None, timing
+    return store.load_table(N), timing
 
 
 # ------------------------------------------------------------------- Dataset

@@ -104,7 +104,7 @@ def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), device
     if out is not None:
         ident = identity("sweep", cfg, grid=[(p, v.tolist()) for p, v in axes], width=width, safety_distance=sd)
         store = StudyDir(out, ident, chunk=max(1, engine.block), kind="sweep").open(procs)
-    table, _ = run_source(src, base, engine, store, processes=procs, progress=progress, desc="sweep")
+    table, _timing = run_source(src, base, engine, store, processes=procs, progress=progress, desc="sweep")
     ds = to_dataset(table, attrs={"kind": "sweep", "design": base.scenario.design_name, "case": base.scenario.case,
                                   "grid": json.dumps([p for p, _ in axes]), "shape": json.dumps(list(src.shape)),
                                   "safety_distance": sd, "width": width})
