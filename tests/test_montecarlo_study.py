@@ -295,6 +295,7 @@ BAD = [
     ("vary[0].dist", "gauss", None, "montecarlo.vary[0].dist = 'gauss' is not valid; expected one of"),
     ("n", -3, None, "n = -3 must be a positive whole number"),
     (None, None, ["--n", "0"], "n = 0 must be a positive whole number"),
+    (None, None, ["--n", "4", "--set", "montecarlo.vary[2].dist=beta"], "montecarlo.vary[2].dist = 'beta' is not valid"),
     ("vary[2].low", 30.0, None, "low = 30 is above high = 15; expected low <= high"),
     ("vary[1].values", [[1], [4]], None, "faults[0].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
     ("vary[3].path", "gains.Kd", None, "gains.Kd is not a known key"),
