@@ -11,7 +11,10 @@ with `vary = combine`.
 The batch runs in blocks of `width` scenarios per device (the last block padded
 with copies of its last scenario, so one compilation serves them all). With
 several local devices a block holds width x devices scenarios and the vmapped
-solve runs inside `jax.shard_map`, each device solving its own `width` lanes.
+solve runs inside `jax.shard_map`, each device solving its own `width` lanes;
+with an implicit solver (whose lineax linear solves reject shard_map's
+manual-axis shardings, patrick-kidger/lineax#185) each device gets its own
+committed copy of the same block program, dispatched asynchronously.
 A scenario's result depends only on its own inputs and on `width` (XLA compiles
 a vmap of 1 lane differently from 8 lanes, and batched LU solves differ in the
 last bits between widths), never on its neighbours, the block it lands in or the

@@ -29,10 +29,15 @@ def _compact(a) -> str:
     return str(np.round(a, 6).tolist())
 
 
+def _pct(x: float) -> str:
+    """A proportion in per cent: one decimal, two significant digits below 1 %."""
+    return f"{100 * x:.2g}" if 0 < x < 0.01 else f"{100 * x:.1f}"
+
+
 def _fmt_rate(r: dict) -> str:
     if not r["n"]:
         return "n/a (no successful solve)"
-    return f"{r['k']}/{r['n']} = {100 * r['rate']:.1f} % (95 % Wilson interval {100 * r['lo']:.1f} to {100 * r['hi']:.1f} %)"
+    return f"{r['k']}/{r['n']} = {_pct(r['rate'])} % (95 % Wilson interval {_pct(r['lo'])} to {_pct(r['hi'])} %)"
 
 
 def group_rates(ds, column: str) -> list[tuple[str, dict]]:
@@ -69,7 +74,7 @@ def _rate_table(title, rows) -> list[str]:
     lines = [f"| {title} | scenarios | collisions | rate | 95 % interval |", "|---|---|---|---|---|"]
     for name, r in rows:
         if r["n"]:
-            lines.append(f"| {name} | {r['n']} | {r['k']} | {100 * r['rate']:.1f} % | {100 * r['lo']:.1f} - {100 * r['hi']:.1f} % |")
+            lines.append(f"| {name} | {r['n']} | {r['k']} | {_pct(r['rate'])} % | {_pct(r['lo'])} - {_pct(r['hi'])} % |")
         else:
             lines.append(f"| {name} | 0 | 0 | n/a | n/a |")
     return lines
