@@ -74,6 +74,7 @@ def test_perturbation_statistics():
     assert np.all(np.asarray(ys["nu"]) == 0)
 
 
+@pytest.mark.slow
 def test_two_devices_shard_the_batch(tmp_path):
     """With two (emulated) CPU devices the chunks are sharded; results equal one device's."""
     code = textwrap.dedent(
