@@ -7,6 +7,7 @@
     formation-jax plot RUN_DIR              redraw a run's figures from its trajectory.nc (no solve)
     formation-jax compare RUN_A RUN_B ...   overlay runs and tabulate their metrics
     formation-jax stiffness CONFIG          eigenvalues of the closed-loop Jacobian along the run
+    formation-jax animate RUN_DIR           RUN_DIR/animation.gif (+ .mp4 where ffmpeg exists)
     formation-jax montecarlo CONFIG --n N --out DIR          a Monte Carlo study ([montecarlo] section)
     formation-jax sweep CONFIG --grid PATH=LO:HI:N --out DIR  a grid of config values in one batch
 
@@ -32,12 +33,19 @@ SET_HELP = (
 )
 
 
+PROGRESS_HELP = (
+    "draw a progress bar during each solve; the bar is a host callback, so such a solve is traced "
+    "and compiled afresh instead of coming from the exported-solve cache (formation_jax.aot)"
+)
+
+
 def _enable_cache():
     import jax
 
     cache = os.environ.get("FORMATION_JAX_CACHE", str(Path.home() / ".cache" / "formation_jax" / "jax"))
     jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # every executable, however small: the config edge's few small computations too
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def default_configs_dir() -> Path:
@@ -75,19 +83,49 @@ def cmd_show(args):
     return EXIT_OK
 
 
+def _say(args):
+    """print, or nothing with --quiet."""
+    return (lambda *a, **k: None) if getattr(args, "quiet", False) else print
+
+
 def cmd_run(args):
     from .cases import load_scenario
     from .pipeline import run, write_outputs
 
     sc = load_scenario(args.config, args.set)
-    _enable_cache()
-    print(f"{sc.case}: {sc.title} [{sc.design_name}, {sc.settings.solver}] t = {sc.ts[0]:g}..{sc.ts[-1]:g} s")
-    res = run(sc, progress=not args.quiet)
+    say = _say(args)
+    say(f"{sc.case}: {sc.title} [{sc.design_name}, {sc.settings.solver}] t = {sc.ts[0]:g}..{sc.ts[-1]:g} s")
+    res = run(sc, progress=args.progress)
     files = write_outputs(sc, res, args.out, plots=not args.no_plots)
     s = res.metrics["solver"]
-    print(f"{sc.case}: {s['steps']} steps ({s['rejected_steps']} rejected), {s['wall_time_s']:.2f} s wall (incl. compile)")
-    print(f"wrote {args.out}/trajectory.nc, metrics.json, config.toml" + (f" and {len(files)} figures" if files else ""))
+    say(f"{sc.case}: {s['steps']} steps ({s['rejected_steps']} rejected), {s['wall_time_s']:.2f} s wall (incl. compile)")
+    say(f"wrote {args.out}/trajectory.nc, metrics.json, config.toml" + (f" and {len(files)} figures" if files else ""))
+    if getattr(args, "animate", False):
+        _animate(args.out)
     return EXIT_OK
+
+
+def _animate(run_dir, out=None, fps=10, stride=None):
+    from .animation import animate
+
+    for f in animate(run_dir, out=out, fps=fps, stride=stride):
+        print(f"wrote {f}")
+
+
+def cmd_animate(args):
+    _animate(args.run_dir, args.out, args.fps, args.stride)
+    return EXIT_OK
+
+
+def add_animate_parsers(sub, run_parser):
+    """`animate RUN_DIR` and `run --animate` (kept in one place)."""
+    run_parser.add_argument("--animate", action="store_true", help="also write animation.gif (+ .mp4) into --out")
+    a = sub.add_parser("animate", help="GIF (and MP4 where ffmpeg exists) of a run folder")
+    a.add_argument("run_dir", help="a folder written by `formation-jax run`")
+    a.add_argument("--out", help="GIF file (default RUN_DIR/animation.gif); the MP4 goes beside it")
+    a.add_argument("--fps", type=int, default=10, help="frames per second (default 10)")
+    a.add_argument("--stride", type=int, help="draw every K-th saved time (default: at most 200 frames)")
+    a.set_defaults(fn=cmd_animate)
 
 
 def cmd_reproduce(args):
@@ -102,14 +140,13 @@ def cmd_reproduce(args):
     if not configs:
         raise FileNotFoundError(f"no *.toml configs found in {cdir}")
     scenarios = [(c, load_scenario(c, args.set)) for c in configs]  # validate all before running any
-    _enable_cache()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     entries = []
     for c, sc in scenarios:
         t0 = time.perf_counter()
         print(f"[{sc.case}] {sc.title} ({c.name}, {sc.settings.solver}) ...", flush=True)
-        res = run(sc, progress=not args.quiet, check=False)
+        res = run(sc, progress=args.progress, check=False)
         ok = bool(res.metrics["solver"]["success"])
         files = write_outputs(sc, res, out / c.stem, plots=True)
         entries.append((out / c.stem, sc, res.metrics, files))
@@ -148,7 +185,6 @@ def cmd_stiffness(args):
     from .experiments.stiffness import format_report, stiffness_report
 
     sc = load_scenario(args.config, args.set)
-    _enable_cache()
     rep = stiffness_report(sc, n_times=args.samples)
     print(format_report(rep))
     if args.json:
@@ -210,14 +246,16 @@ def build_parser():
     r.add_argument("config")
     r.add_argument("--out", required=True, help="output folder (replaced atomically)")
     r.add_argument("--no-plots", action="store_true")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--quiet", action="store_true", help="print less")
+    r.add_argument("--progress", action="store_true", help=PROGRESS_HELP)
     add_set_argument(r)
     r.set_defaults(fn=cmd_run)
     rp = _sub(sub, "reproduce", "run every thesis case into figures and a summary report", "formation-jax reproduce --only design1 --out runs/thesis")
     rp.add_argument("--out", required=True)
     rp.add_argument("--configs", help="folder of configs (default: the repository's configs/)")
     rp.add_argument("--only", nargs="*", help="run only configs whose name contains one of these")
-    rp.add_argument("--quiet", action="store_true")
+    rp.add_argument("--quiet", action="store_true", help="print less")
+    rp.add_argument("--progress", action="store_true", help=PROGRESS_HELP)
     add_set_argument(rp)
     rp.set_defaults(fn=cmd_reproduce)
     v = _sub(sub, "validate", "check configs without running them", "formation-jax validate configs/*.toml")
@@ -269,6 +307,7 @@ def build_parser():
     w.add_argument("--quiet", action="store_true")
     add_set_argument(w)
     w.set_defaults(fn=cmd_sweep)
+    add_animate_parsers(sub, r)
     return p
 
 
@@ -277,6 +316,7 @@ def main(argv=None):
     from .pipeline import SolveFailed
 
     args = build_parser().parse_args(argv)
+    _enable_cache()
     try:
         return args.fn(args)
     except ConfigError as e:

@@ -12,7 +12,7 @@ fault with an empty mask or an empty window (start = +inf). Every parameter
 serves a batch that mixes failing and healthy scenarios, and `grad` passes
 through the smooth variants.
 
-Kinds (README, "Fault models"):
+Kinds (docs/faults.md):
 
     Effectiveness   tau_ij <- (1 - w_i(t) (1 - delta_j)) tau_ij, delta in [0, 1]^3;
                     `blackout` is delta = 0: tau_i = 0 (Sec. 4.2.2.2)
@@ -29,15 +29,15 @@ Kinds (README, "Fault models"):
                     vessel's state)
 
 Smooth variants (`smooth=True`, for gradients) replace each hard switch by a
-C-infinity one with sharpness k: the window by logistic functions of
-k (t - start) and k (end - t) [k in 1/s], clip/relu by softplus(k x)/k of the
-normalized quantity. The hard variant is the default.
+smooth one with sharpness k: the window by logistic functions of
+k (t - start) and k (end - t) [k in 1/s], the clips by softplus(k x)/k of the
+normalized quantity (x = tau/tau_max; x = (u_max - u)/band) [k dimensionless].
+The hard variant is the default. docs/faults.md has the models in full.
 """
 
 from __future__ import annotations
 
 import abc
-from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -62,9 +62,18 @@ def _softplus(x, k):
     return jax.nn.softplus(k * x) / k
 
 
+def _logistic(x, k):
+    """sigmoid(k x), and exactly 1 (x = +inf) or 0 (x = -inf) with zero derivatives
+    where x is infinite (the double-where trick)."""
+    x = jnp.asarray(x, dtype=float)
+    finite = jnp.isfinite(x)
+    return jnp.where(finite, jax.nn.sigmoid(k * jnp.where(finite, x, 0.0)), (x > 0).astype(float))
+
+
 def _jump(t):
     """A fault time as a jump time for the step-size controller; +-inf (never) maps to
-    -1e30, before any solve, where it clips nothing."""
+    -1e30, before any solve, where it clips nothing. (Design.jump_times stops their
+    derivative.)"""
     return jnp.where(jnp.isfinite(t), t, -1e30)
 
 
@@ -82,8 +91,6 @@ class AbstractFault(eqx.Module):
     smooth: eqx.AbstractVar[bool]
     sharpness: eqx.AbstractVar[Float[Array, ""]]
 
-    # Whether an active fault of this kind counts as "at a limit" (time-at-limit metric).
-    is_limit: ClassVar[bool] = False
 
     def __check_init__(self):
         if jnp.ndim(self.mask) != 1:
@@ -92,10 +99,12 @@ class AbstractFault(eqx.Module):
             raise ValueError(f"{type(self).__name__}.start and .end must be scalars")
 
     def window(self, t):
-        """1 inside [start, end), 0 outside (logistic edges for the smooth variant)."""
+        """1 inside [start, end), 0 outside; the smooth variant has logistic edges
+        sigmoid(k (t - start)) sigmoid(k (end - t)), where an infinite edge gives
+        exactly 0 or 1 with finite derivatives (k * inf would make the derivative
+        with respect to k, and in forward mode every derivative, NaN)."""
         if self.smooth:
-            k = self.sharpness
-            return jax.nn.sigmoid(k * (t - self.start)) * jax.nn.sigmoid(k * (self.end - t))
+            return _logistic(t - self.start, self.sharpness) * _logistic(self.end - t, self.sharpness)
         return ((t >= self.start) & (t < self.end)).astype(float)
 
     def weight(self, t):
@@ -109,6 +118,11 @@ class AbstractFault(eqx.Module):
     def links(self, t, available):
         """Channel availability in [0, 1] after this fault."""
         return available
+
+    def binds(self, t, tau, eta, nu, plant):
+        """(r,) 1 where this fault is a limit that binds on the vessel at (t, tau), else 0
+        (the time-at-limit metric). Only limits bind; the default is 0."""
+        return jnp.zeros(tau.shape[:1])
 
     def estimator(self, t, on):
         """Estimator update weights in [0, 1] per vessel after this fault."""
@@ -147,17 +161,27 @@ class SurgeLimit(AbstractFault):
     """Physical surge-speed limit u <= u_max (Sec. 4.2.2.1, "saturation").
 
     With u_dot_cmd the surge acceleration the commanded tau would give (the plant
-    (2.9b) with the vessel's own model), the applied surge thrust is
+    (2.9b) with the vessel's own model and the disturbance), the applied surge
+    thrust is
 
         tau_u <- tau_u - w (1 - g(u)) relu(u_dot_cmd) / (M^-1)_11,
-        g(u) = clip((u_max - u) / band, 0, 1),
+        g(u) = clip(x, 0, 1),  x = (u_max - u) / band,
 
     so the accelerating part of the thrust fades out over the last `band` m/s
-    below u_max and u_dot = g(u) u_dot_cmd there: the vector field stays
-    Lipschitz (no sliding mode at u_max for the step-size controller) and
-    u = u_max is never crossed from below. Decelerating thrust is never cut.
-    Sway and yaw are untouched (the surge row of M is decoupled in Appendix B;
-    for a coupled M the surge acceleration is still the one limited).
+    below u_max and u_dot = g(u) u_dot_cmd when accelerating: the vector field
+    stays Lipschitz (no sliding mode at u_max for the step-size controller) and
+    u = u_max is never crossed from below (u_dot <= u_dot_cmd (u_max - u)/band).
+    Decelerating thrust is never cut. Sway and yaw thrust are untouched; the surge
+    acceleration changes by exactly the cut times (M^-1)_11 for any M (for the
+    decoupled surge row of Appendix B, sway and yaw accelerations are unchanged).
+
+    Smooth variant: g_k(x) = (softplus(k x) - softplus(k (x - 1))) / k, a smooth
+    clip of the normalized speed x (k dimensionless; |g_k - g| <= log(2)/k, at
+    x = 0 and x = 1). relu(u_dot_cmd) stays exact (the cut and the vector field
+    stay continuous; it only switches where the cut is zero), so no decelerating
+    thrust is ever cut and no force appears at u_dot_cmd = 0. Above u_max
+    g_k ~ exp(-k (u - u_max)/band)/k: the speed creeps at most a few band/k
+    above u_max.
     """
 
     mask: Float[Array, " r"] = eqx.field(converter=_vector)
@@ -168,22 +192,26 @@ class SurgeLimit(AbstractFault):
     smooth: bool = eqx.field(static=True, kw_only=True, default=False)
     sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=50.0)
 
-    is_limit: ClassVar[bool] = True
-
-    def actuate(self, t, tau, eta, nu, plant):
-        u = nu[:, 0]
-        nu_dot_cmd = plant.acceleration(eta, nu, tau)
-        a = nu_dot_cmd[:, 0]
-        Minv11 = jnp.linalg.inv(plant.vessels.M)[:, 0, 0]
+    def gate(self, u):
+        """g(u) in [0, 1]: the fraction of an accelerating surge acceleration delivered."""
+        x = (self.u_max - u) / self.band
         if self.smooth:
             k = self.sharpness
-            fade = jax.nn.sigmoid(k * (u - self.u_max + 0.5 * self.band))  # 1 - g(u)
-            excess = _softplus(a, k)
-        else:
-            fade = 1.0 - jnp.clip((self.u_max - u) / self.band, 0.0, 1.0)
-            excess = jnp.maximum(a, 0.0)
-        cut = self.weight(t) * fade * excess / Minv11
+            return _softplus(x, k) - _softplus(x - 1.0, k)
+        return jnp.clip(x, 0.0, 1.0)
+
+    def actuate(self, t, tau, eta, nu, plant):
+        a = plant.acceleration(eta, nu, tau)[:, 0]
+        Minv11 = jnp.linalg.inv(plant.vessels.M)[:, 0, 0]
+        cut = self.weight(t) * (1.0 - self.gate(nu[:, 0])) * jnp.maximum(a, 0.0) / Minv11
         return tau.at[:, 0].add(-cut)
+
+    def binds(self, t, tau, eta, nu, plant):
+        """Where the hard limit cuts thrust: w >= 1/2, u > u_max - band and accelerating
+        (the same for the smooth variant, whose cut never vanishes exactly)."""
+        a = plant.acceleration(eta, nu, tau)[:, 0]
+        on = (self.weight(t) >= 0.5) & (nu[:, 0] > self.u_max - self.band) & (a > 0.0)
+        return on.astype(float)
 
 
 class ForceLimit(AbstractFault):
@@ -195,8 +223,6 @@ class ForceLimit(AbstractFault):
     end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
     smooth: bool = eqx.field(static=True, kw_only=True, default=False)
     sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=20.0)
-
-    is_limit: ClassVar[bool] = True
 
     def __check_init__(self):
         if jnp.shape(self.tau_max) != (3,):
@@ -212,6 +238,12 @@ class ForceLimit(AbstractFault):
             limited = jnp.clip(tau, -m, m)
         w = self.weight(t)[:, None]
         return tau + w * (limited - tau)
+
+    def binds(self, t, tau, eta, nu, plant):
+        """Where the hard clip acts: w >= 1/2 and |tau_ij| > tau_max_j in some DOF (the same
+        for the smooth variant, which changes tau slightly everywhere)."""
+        over = jnp.any(jnp.abs(tau) > self.tau_max[None, :], axis=1)
+        return ((self.weight(t) >= 0.5) & over).astype(float)
 
 
 class EstimatorFreeze(AbstractFault):
@@ -269,15 +301,12 @@ class Faults(eqx.Module):
         return self.actuate_and_limits(t, tau, eta, nu, plant)[0]
 
     def actuate_and_limits(self, t, tau, eta, nu, plant):
-        """(applied tau, at_limit (r,)): at_limit_i = 1 where a surge or force limit
-        changed vessel i's thrust by more than 1e-6 relative (the limit binds)."""
+        """(applied tau, at_limit (r,)): at_limit_i = 1 where a surge or force limit binds
+        on vessel i (`binds`, evaluated on the tau that reaches that limit)."""
         at_limit = jnp.zeros(tau.shape[:1])
         for f in self.items:  # a fixed, short chain unrolled at trace time (not a loop over time or vessels)
-            new = f.actuate(t, tau, eta, nu, plant)
-            if f.is_limit:
-                change = jnp.max(jnp.abs(new - tau) / (1.0 + jnp.abs(tau)), axis=1)
-                at_limit = jnp.maximum(at_limit, (change > 1e-6).astype(float))
-            tau = new
+            at_limit = jnp.maximum(at_limit, f.binds(t, tau, eta, nu, plant))
+            tau = f.actuate(t, tau, eta, nu, plant)
         return tau, at_limit
 
     def sensed(self, t, n_links: int, r: int) -> Sensed:
