@@ -299,7 +299,7 @@ BAD = [
     ("vary[2].low", 30.0, None, "low = 30 is above high = 15; expected low <= high"),
     ("vary[1].values", [[1], [4]], None, "faults[0].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
     ("vary[3].path", "gains.Kd", None, "gains.Kd is not a known key"),
-    ("vary[0].path", "initial.eta[5]", None, "initial.eta[5] does not exist"),
+    ("vary[0].path", "initial.eta[5]", None, "initial.eta[5] is out of range; initial.eta has 3 entries"),
     ("vary[3].low", 0.0, None, "dist = 'loguniform' needs low > 0"),
     ("worst_metric", "speed", None, "montecarlo.worst_metric = 'speed' is not a metric"),
     ("vary[2].path", "simulation.t_final", None, "the output times (simulation.t_start, t_final, dt_save) differ"),
@@ -358,6 +358,6 @@ def test_sweep_grid_point_equals_the_single_run(reference, tmp_path, capsys):
 def test_sweep_bad_grid(tmp_path, capsys):
     path = write_config(tmp_path / "study.toml", study_config())
     assert main(["sweep", str(path), "--grid", "gains.potential.aa=1:2:2", "--out", str(tmp_path / "o")]) == 2
-    assert "gains.potential.aa does not exist in the config" in capsys.readouterr().err
+    assert "gains.potential.aa is not a known key" in capsys.readouterr().err
     assert main(["sweep", str(path), "--grid", "gains.potential.a=5:2:2", "--out", str(tmp_path / "o")]) == 2
     assert "low = 5 is above high = 2" in capsys.readouterr().err

@@ -118,12 +118,10 @@ def parse_item(sec: Section, cfg: dict) -> Item:
     rel = sec.string("relative_to") if sec.has("relative_to") else None
     exists = has_path(cfg, path)
     if not exists:
-        # the parent must exist (a missing last key is a default the builder fills in)
-        parts = parse_path(path)
+        # a value the file leaves at its default (faults[0].end), or an element of a matrix
+        # written as its diagonal (gains.K_d[0,0]): settable; the probe builds check the rest
         try:
-            get_path(cfg, parts[:-1]) if len(parts) > 1 else cfg
-            if isinstance(parts[-1], int):
-                get_path(cfg, parts)
+            set_path(cfg, path, 0.0)
         except ConfigError as e:
             raise ConfigError(f"{sec.field('path')} = {path!r}: {e}") from None
         if add:

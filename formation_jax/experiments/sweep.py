@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError, parse_number
-from ..configpath import has_path, parse_path
+from ..configpath import has_path, parse_path, set_path
 from .montecarlo import summary_fields
 from .studies import GridSource, build_raw, check_same_run, check_structure, engine_for, run_source, strip_study, to_dataset
 from .studystore import StudyDir
@@ -60,9 +60,7 @@ def check_grid(cfg: dict, axes, base_raw) -> None:
             raise ConfigError(f"--grid {path} is given twice")
         seen.add(path)
         if not has_path(cfg, path):
-            from ..configpath import get_path
-
-            get_path(cfg, path)  # raises the sentence naming what is missing
+            set_path(cfg, path, 0.0)  # raises if it cannot be set; the corner builds check the rest
     src = GridSource(cfg, axes)
     corners = {0, src.n - 1} | {int(np.ravel_multi_index(tuple(s - 1 if k == j else 0 for k, s in enumerate(src.shape)), src.shape)) for j in range(len(axes))}
     for i in sorted(corners):
