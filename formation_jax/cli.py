@@ -8,6 +8,8 @@
     formation-jax compare RUN_A RUN_B ...   overlay runs and tabulate their metrics
     formation-jax stiffness CONFIG          eigenvalues of the closed-loop Jacobian along the run
     formation-jax animate RUN_DIR           RUN_DIR/animation.gif (+ .mp4 where ffmpeg exists)
+    formation-jax montecarlo CONFIG --n N --out DIR          a Monte Carlo study ([montecarlo] section)
+    formation-jax sweep CONFIG --grid PATH=LO:HI:N --out DIR  a grid of config values in one batch
 
 Every command that reads a config takes `--set key.path=value` (repeatable), checked
 like the file. Exit codes: 0 success, 1 a solve failed, 2 bad input (one sentence,
@@ -58,9 +60,17 @@ def _err(msg):
 def cmd_validate(args):
     from .cases import load_scenario
 
+    from .config import load_config
+
     for c in args.configs:
         sc = load_scenario(c, args.set)
-        print(f"{c}: ok ({sc.design_name}, case {sc.case}, {len(sc.ts)} output times, solver {sc.settings.solver})")
+        extra = ""
+        if "montecarlo" in load_config(c, args.set)[0]:
+            from .experiments.montecarlo_study import prepare
+
+            _, study, _ = prepare(c, overrides=args.set)
+            extra = f"; [montecarlo]: {len(study.items)} varied values, n = {study.n}"
+        print(f"{c}: ok ({sc.design_name}, case {sc.case}, {len(sc.ts)} output times, solver {sc.settings.solver}{extra})")
     return EXIT_OK
 
 
@@ -182,6 +192,35 @@ def cmd_stiffness(args):
     return EXIT_OK
 
 
+def cmd_montecarlo(args):
+    import numpy as np
+
+    from .experiments.montecarlo_study import montecarlo
+
+    _enable_cache()
+    out = Path(args.out)
+    ds = montecarlo(args.config, args.n, out, chunk=args.chunk, seed=args.seed, overrides=args.set,
+                    progress=not args.quiet, worst=args.worst, worst_metric=args.worst_metric, report=not args.no_report)
+    if ds is None:  # another process of a multi-process run: process 0 writes the outputs
+        return EXIT_OK
+    n, ok = ds.sizes["scenario"], int(ds["success"].values.sum())
+    k = int(np.nansum(ds["collision"].values > 0.5))
+    print(f"{n} scenarios, {ok} solved, {n - ok} failed; {k} of {ok} collide (safety distance {ds.attrs['safety_distance']:g} m)")
+    print(f"wrote {out}/scenarios.csv, scenarios.nc" + ("" if args.no_report else ", report.md") + " and the worst runs in worst/")
+    return EXIT_OK
+
+
+def cmd_sweep(args):
+    from .experiments.sweep import sweep
+
+    _enable_cache()
+    ds = sweep(args.config, args.grid, args.out, metric=args.metric, overrides=args.set, progress=not args.quiet)
+    n, ok = ds.sizes["scenario"], int(ds["success"].values.sum())
+    print(f"{n} grid points, {ok} solved, {n - ok} failed")
+    print(f"wrote {args.out}/sweep.csv, sweep.nc and sweep_{args.metric}.png")
+    return EXIT_OK
+
+
 def add_set_argument(parser):
     """The `--set key.path=value` option (repeatable) of every command that reads a config."""
     parser.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", help=SET_HELP)
@@ -245,6 +284,29 @@ def build_parser():
     s.add_argument("--json", help="also write the report as JSON")
     add_set_argument(s)
     s.set_defaults(fn=cmd_stiffness)
+    m = _sub(sub, "montecarlo", "a Monte Carlo study declared by the config's [montecarlo] section (docs/montecarlo.md)",
+             "formation-jax montecarlo configs/studies/design1_blackout.toml --n 1000 --out runs/mc1")
+    m.add_argument("config")
+    m.add_argument("--n", type=int, help="number of scenarios (default: montecarlo.n)")
+    m.add_argument("--out", required=True, help="study folder; rerun the same command after an interruption to finish it")
+    m.add_argument("--chunk", type=int, help="scenarios per chunk file (default: montecarlo.chunk or 64)")
+    m.add_argument("--seed", type=int, help="override montecarlo.seed")
+    m.add_argument("--worst", type=int, help="K: re-run and keep the K worst scenarios (default: montecarlo.worst)")
+    m.add_argument("--worst-metric", help="the metric that ranks the worst scenarios (default: montecarlo.worst_metric)")
+    m.add_argument("--no-report", action="store_true")
+    m.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_set_argument(m)
+    m.set_defaults(fn=cmd_montecarlo)
+    w = _sub(sub, "sweep", "a grid of config values solved as one vmapped batch",
+             "formation-jax sweep configs/design1_case1.toml --grid gains.potential.a=1000:6000:6 "
+             "--grid 'gains.K_d[0]=2e4:8e4:4' --out runs/sw1 --metric min_distance")
+    w.add_argument("config")
+    w.add_argument("--grid", action="append", required=True, metavar="PATH=LO:HI:N", help="an axis of the grid (repeatable); or PATH=v1,v2,...")
+    w.add_argument("--out", required=True)
+    w.add_argument("--metric", default="min_distance", help="the metric of the plot (default min_distance)")
+    w.add_argument("--quiet", action="store_true")
+    add_set_argument(w)
+    w.set_defaults(fn=cmd_sweep)
     add_animate_parsers(sub, r)
     return p
 
@@ -266,6 +328,9 @@ def main(argv=None):
     except SolveFailed as e:
         _err(str(e))
         return EXIT_FAILED
+    except KeyboardInterrupt:
+        _err("interrupted; the finished chunks are kept: run the same command again to continue")
+        return 130
 
 
 if __name__ == "__main__":
