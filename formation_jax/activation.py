@@ -40,11 +40,12 @@ class QuadraticPotential(eqx.Module):
     b: float
 
     def __call__(self, z):
+        z = jnp.moveaxis(z, -1, 0)
         return 0.5 * (self.a * z[0] ** 2 + self.a * z[1] ** 2 + self.b * z[2] ** 2)
 
     def gradient(self, z):
-        """gamma_k(z) = (dP_k/dz)^T (3.13)."""
-        return jax.grad(self.__call__)(z)
+        """gamma_k(z) = (dP_k/dz)^T (3.13); z (..., 3), one gradient per row."""
+        return forward_gradient(self, z)
 
 
 class QuarticPotential(eqx.Module):
@@ -56,9 +57,18 @@ class QuarticPotential(eqx.Module):
     b4: float
 
     def __call__(self, z):
+        z = jnp.moveaxis(z, -1, 0)
         quad = self.a * z[0] ** 2 + self.a * z[1] ** 2 + self.b * z[2] ** 2
         quart = self.a4 * z[0] ** 4 + self.a4 * z[1] ** 4 + self.b4 * z[2] ** 4
         return 0.5 * (quad + quart)
 
     def gradient(self, z):
-        return jax.grad(self.__call__)(z)
+        return forward_gradient(self, z)
+
+
+def forward_gradient(f, z):
+    """(df/dz)^T of a scalar function of the last axis of z (..., n), by n forward-mode
+    jvps (elementwise under vmap, unlike reverse mode's transposes); one gradient per row."""
+    n = z.shape[-1]
+    basis = jnp.eye(n, dtype=z.dtype)
+    return jnp.stack([jax.jvp(f, (z,), (jnp.broadcast_to(basis[k], z.shape),))[1] for k in range(n)], axis=-1)

@@ -44,7 +44,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .kinematics import rotation
+from . import linalg3
+from .kinematics import rotate
 
 NEVER = jnp.inf
 
@@ -174,7 +175,8 @@ class SurgeLimit(AbstractFault):
         u = nu[:, 0]
         nu_dot_cmd = plant.acceleration(eta, nu, tau)
         a = nu_dot_cmd[:, 0]
-        Minv11 = jnp.linalg.inv(plant.vessels.M)[:, 0, 0]
+        e1 = jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0]), nu.shape)
+        Minv11 = linalg3.solve(plant.vessels.M, e1)[:, 0]
         if self.smooth:
             k = self.sharpness
             fade = jax.nn.sigmoid(k * (u - self.u_max + 0.5 * self.band))  # 1 - g(u)
@@ -183,7 +185,7 @@ class SurgeLimit(AbstractFault):
             fade = 1.0 - jnp.clip((self.u_max - u) / self.band, 0.0, 1.0)
             excess = jnp.maximum(a, 0.0)
         cut = self.weight(t) * fade * excess / Minv11
-        return tau.at[:, 0].add(-cut)
+        return tau - cut[:, None] * jnp.array([1.0, 0.0, 0.0])
 
 
 class ForceLimit(AbstractFault):
@@ -319,10 +321,8 @@ class Plant(eqx.Module):
     disturbance: Float[Array, " 3"]
 
     def acceleration(self, eta, nu, tau):
-        return jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, self.disturbance))(
-            self.vessels, eta[:, 2], nu, tau
-        )
+        return self.vessels.acceleration(eta[:, 2], nu, tau, self.disturbance)  # stacked vessels, elementwise
 
     def kinematics(self, eta, nu):
         """eta_dot = R(psi) nu (2.9a) for every vessel."""
-        return jnp.einsum("rij,rj->ri", jax.vmap(rotation)(eta[:, 2]), nu)
+        return rotate(eta[:, 2], nu)

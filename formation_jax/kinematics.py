@@ -3,6 +3,7 @@ handler of Algorithm 1 (Sec. 3.2.5.1)."""
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 S = jnp.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
@@ -13,6 +14,37 @@ def rotation(psi):
     c, s = jnp.cos(psi), jnp.sin(psi)
     o, z = jnp.ones_like(psi), jnp.zeros_like(psi)
     return jnp.array([[c, -s, z], [s, c, z], [z, z, o]])
+
+
+@jax.custom_jvp
+def cos_sin(psi):
+    """(cos psi, sin psi), computed once: XLA's CPU fusion would otherwise recompute the
+    pair inside every fused loop that reads it (measured: 126 instead of 64 transcendentals
+    per Design 1 evaluation); the optimization barrier makes the pair one materialized
+    value. Differentiable to any order (its jvp reuses the pair)."""
+    return jax.lax.optimization_barrier((jnp.cos(psi), jnp.sin(psi)))
+
+
+@cos_sin.defjvp
+def _cos_sin_jvp(primals, tangents):
+    (psi,), (dpsi,) = primals, tangents
+    c, s = cos_sin(psi)
+    return (c, s), (-s * dpsi, c * dpsi)
+
+
+def rotate(psi, x, transpose=False):
+    """R(psi) x (or R(psi)^T x) for x (..., 3) without forming R: the elementwise form
+    (c x_1 - s x_2, s x_1 + c x_2, x_3) fuses under vmap (linalg3's docstring)."""
+    c, s = cos_sin(psi)
+    if transpose:
+        s = -s
+    x1, x2 = x[..., 0], x[..., 1]
+    return jnp.stack([c * x1 - s * x2, s * x1 + c * x2, x[..., 2]], axis=-1)
+
+
+def with_heading(e, psi):
+    """The pose e (..., 3) with its orientation component replaced by psi (no scatter)."""
+    return jnp.concatenate([e[..., :2], jnp.asarray(psi)[..., None]], axis=-1)
 
 
 def rotation2(psi):
@@ -43,4 +75,4 @@ def angle_error(psi, psi_d):
 
 def wrap_pose_error(e):
     """Apply Algorithm 1 to the orientation component (last entry) of a pose error."""
-    return e.at[..., 2].set(angle_error(e[..., 2], 0.0))
+    return with_heading(e, angle_error(e[..., 2], 0.0))

@@ -223,3 +223,113 @@ def reason_for(success, result_code) -> str:
     if code != 0:
         return f"the solver stopped early (diffrax result code {code}); try tighter tolerances or an implicit solver"
     return "the state became non-finite (NaN/inf) during the solve"
+
+
+# --------------------------------------------------------------------- batches
+class BatchSolution(eqx.Module):
+    """One shared-step solve of a batch (`solve_many`); every array has the leading scenario axis N.
+
+    ys: the state at `ts` (leaves (N, T, ...)), or None when only the final state is kept
+    final_state: the state at ts[-1] (leaves (N, ...))
+    observations: what `observe` returned at ts (leaves (N, T, ...)), or None
+    success: per scenario, solve successful and its final state finite
+    num_steps, num_rejected_steps: of the shared step sequence (the same for every scenario)
+    """
+
+    ts: jnp.ndarray
+    ys: Any
+    final_state: Any
+    observations: Any
+    success: jnp.ndarray
+    result_code: jnp.ndarray
+    num_steps: jnp.ndarray
+    num_rejected_steps: jnp.ndarray
+
+
+def _scenario_last(tree):
+    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(jnp.asarray(x), 0, -1), tree)
+
+
+def _scenario_first(tree, axis=-1):
+    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, axis, 0), tree)
+
+
+def _batch_norm(tree):
+    """The error norm of a shared-step batch (leaves (..., N)): each scenario's RMS norm over
+    its components, then the max over scenarios, so every scenario meets the tolerance it
+    would meet alone. Scenarios whose error is not finite (their state blew up) are left out,
+    so one failed scenario neither stalls nor fails the others."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    sq = sum(jnp.sum(jnp.reshape(x, (-1, x.shape[-1])) ** 2, axis=0) for x in leaves)
+    n = sum(int(np.prod(x.shape[:-1])) for x in leaves)
+    per = jnp.sqrt(sq / n)
+    return jnp.max(jnp.where(jnp.isfinite(per), per, 0.0))
+
+
+def solve_many(design_of, params, y0s, ts, settings: SolverSettings = SolverSettings(), save: str = "final",
+               observe: bool = False, t0=None) -> BatchSolution:
+    """Integrate N scenarios as one system with a shared step. Pure (jit it).
+
+    design_of(p) -> design builds scenario i from params[i] (any pytree with leading
+    axis N: gains, fault times, ...); y0s is the batch of initial states (leading axis N).
+    Behind the public layout, the batch is transposed so that the scenario axis is the
+    innermost (last) axis of every state array, and the closed loop
+    (`design.vector_field`, the same one `solve` integrates) is vmapped over that axis:
+    every operation of the vector field then runs over contiguous scenario vectors and
+    fuses (benchmarks/RESULTS.md). The step is shared: it is accepted when every
+    scenario's error meets rtol/atol (`_batch_norm`), so each scenario is integrated at
+    least as accurately as alone, and the solver's own loop runs once for the batch
+    instead of once per scenario. Jump times are the union of the scenarios'.
+
+    save: "final" (keep the final state only) or "ts" (the state at every ts);
+    observe: also keep design.observe at ts (closed_loop.Observation per scenario).
+    """
+    ts = jnp.asarray(ts, dtype=float)
+    t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
+    P = _scenario_last(params)
+    Y0 = _scenario_last(y0s)
+
+    def per_scenario(fn):
+        return jax.vmap(lambda p, y, t: fn(design_of(p), t, y), in_axes=(-1, -1, None), out_axes=-1)
+
+    field = per_scenario(lambda d, t, y: d.vector_field(t, y))
+    term = diffrax.ODETerm(lambda t, y, args: field(args, y, t))
+    subs = [diffrax.SubSaveAt(t1=True)]
+    if save == "ts":
+        subs.append(diffrax.SubSaveAt(ts=ts))
+    elif save != "final":
+        raise ValueError(f"save must be 'final' or 'ts', got {save!r}")
+    if observe:
+        obs_fn = per_scenario(lambda d, t, y: d.observe(t, y))
+        subs.append(diffrax.SubSaveAt(ts=ts, fn=lambda t, y, args: obs_fn(args, y, t)))
+    jumps = jax.vmap(lambda p: design_of(p).jump_times, in_axes=-1, out_axes=-1)(P)
+    jumps = jnp.sort(jnp.reshape(jumps, (-1,)))
+    if settings.fixed_step is not None:
+        controller = diffrax.ConstantStepSize()
+    else:
+        pid = diffrax.PIDController(rtol=settings.rtol, atol=settings.atol, pcoeff=settings.pcoeff,
+                                    icoeff=settings.icoeff, dtmax=settings.dtmax, norm=_batch_norm)
+        controller = pid if jumps.shape[0] == 0 else diffrax.ClipStepSizeController(pid, jump_ts=jumps)
+    sol = diffrax.diffeqsolve(
+        term, settings.make_solver(), t0, ts[-1],
+        settings.fixed_step if settings.fixed_step is not None else settings.dt0,
+        Y0, args=P, saveat=diffrax.SaveAt(subs=subs), stepsize_controller=controller,
+        max_steps=settings.max_steps, throw=False,
+    )
+    final = _scenario_first(jax.tree_util.tree_map(lambda x: x[0], sol.ys[0]))
+    k = 1
+    ys = obs = None
+    if save == "ts":
+        ys = _scenario_first(sol.ys[k])  # (T, ..., N) -> (N, T, ...)
+        k += 1
+    if observe:
+        obs = _scenario_first(sol.ys[k])
+    leaves = jax.tree_util.tree_leaves(final)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x.reshape(x.shape[0], -1)), axis=1) for x in leaves]), axis=0)
+    ok = (sol.result == diffrax.RESULTS.successful) & finite
+    n = finite.shape[0]
+    return BatchSolution(
+        ts=ts, ys=ys, final_state=final, observations=obs, success=ok,
+        result_code=jnp.full((n,), sol.result._value), num_steps=jnp.full((n,), sol.stats["num_steps"]),
+        num_rejected_steps=jnp.full((n,), sol.stats["num_rejected_steps"]),
+    )

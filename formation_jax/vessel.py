@@ -13,7 +13,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .kinematics import rotation
+from . import linalg3
+from .kinematics import rotate
 
 
 class Vessel(eqx.Module):
@@ -25,10 +26,14 @@ class Vessel(eqx.Module):
     D_v: jnp.ndarray
     D_r: jnp.ndarray
 
+    def speed_magnitudes(self, nu):
+        """(|u|, |v|, |r|), the weights of D_u, D_v, D_r in (B.3); shape of nu."""
+        return jnp.abs(nu)
+
     def damping(self, nu):
         """D(nu) of (B.3)."""
-        u, v, r = nu[0], nu[1], nu[2]
-        return self.D_L + self.D_u * jnp.abs(u) + self.D_v * jnp.abs(v) + self.D_r * jnp.abs(r)
+        a = self.speed_magnitudes(nu)
+        return self.D_L + self.D_u * a[0] + self.D_v * a[1] + self.D_r * a[2]
 
     def coriolis(self, nu):
         """C(nu), skew-symmetric (2.8), from the mass matrix (B.10).
@@ -40,17 +45,32 @@ class Vessel(eqx.Module):
         z = jnp.zeros_like(p[0])
         return jnp.array([[z, z, -p[1]], [z, z, p[0]], [p[1], -p[0], z]])
 
+    def coriolis_force(self, nu, w=None):
+        """C(nu) w (default w = nu), elementwise: with p = M nu,
+        C w = (-p_2 w_3, p_1 w_3, p_2 w_1 - p_1 w_2) (B.10)."""
+        w = nu if w is None else w
+        p = linalg3.matvec(self.M, nu)
+        return jnp.stack([-p[..., 1] * w[..., 2], p[..., 0] * w[..., 2], p[..., 1] * w[..., 0] - p[..., 0] * w[..., 1]],
+                         axis=-1)
+
+    def damping_force(self, nu, w=None):
+        """D(nu) w (default w = nu) of (B.3), elementwise."""
+        w = nu if w is None else w
+        a = self.speed_magnitudes(nu)
+        return (linalg3.matvec(self.D_L, w) + a[..., 0:1] * linalg3.matvec(self.D_u, w)
+                + a[..., 1:2] * linalg3.matvec(self.D_v, w) + a[..., 2:3] * linalg3.matvec(self.D_r, w))
+
     def acceleration(self, psi, nu, tau, b=None):
         """nu_dot from (2.9b): M^-1 (tau + R(psi)^T b - C(nu) nu - D(nu) nu)."""
-        force = tau - (self.coriolis(nu) + self.damping(nu)) @ nu
+        force = tau - self.coriolis_force(nu) - self.damping_force(nu)
         if b is not None:
-            force = force + rotation(psi).T @ b
-        return jnp.linalg.solve(self.M, force)
+            force = force + rotate(psi, jnp.broadcast_to(b, force.shape), transpose=True)
+        return linalg3.solve(self.M, force)
 
 
 def kinematics(eta, nu):
     """eta_dot = R(psi) nu (2.5a)."""
-    return rotation(eta[2]) @ nu
+    return rotate(eta[..., 2], nu)
 
 
 # "MS The Waterfall", Breivik et al. (2010), thesis Appendix B (B.4)-(B.9).

@@ -58,7 +58,8 @@ import jax.numpy as jnp
 
 from ..closed_loop import Control
 from ..faults import NoFaults
-from ..kinematics import angle_error, rotation
+from .. import linalg3
+from ..kinematics import angle_error, rotate, with_heading
 from ..vessel import Vessel
 from .common import Design, quadratic_sum, unit_rate
 from .group_agreement import GroupAgreement
@@ -108,23 +109,27 @@ class ClosedLoopGuidance(Design):
     @staticmethod
     def tracking_error(eta_i, eta_vi):
         """s_1i = R(psi_i)^T (eta_i - eta_vi) (3.73); the heading error by Algorithm 1."""
-        e = eta_i - eta_vi
-        e = e.at[2].set(angle_error(eta_i[2], eta_vi[2]))
-        return rotation(eta_i[2]).T @ e
+        e = with_heading(eta_i - eta_vi, angle_error(eta_i[..., 2], eta_vi[..., 2]))
+        return rotate(eta_i[..., 2], e, transpose=True)
 
     @staticmethod
     def attraction(eta_i, eta_vi, K_p, s1):
         """delta_vi = R(psi_vi)^T R(psi_i) K_pi s_1i (3.94)."""
-        return rotation(eta_vi[2]).T @ (rotation(eta_i[2]) @ (K_p @ s1))
+        return rotate(eta_vi[..., 2], rotate(eta_i[..., 2], linalg3.matvec(K_p, s1)), transpose=True)
 
     def reference_velocity(self, Lam, eta_i, eta_vi, nu_vi, v_d, t, i):
         """nu_ri = -Lambda_i s_1i + R(psi_i)^T (f_1i_dot + v_d) (3.77), (3.95).
 
         f_1i_dot + v_d = R(psi_vi) f_2i with Design 1's f_2i on the virtual vessel.
         """
+        l, l_dot = jax.jvp(self.guidance.formation, (t,), (unit_rate(t),))
+        return self.reference_velocity_given(Lam, eta_i, eta_vi, nu_vi, v_d, l[i], l_dot[i])
+
+    def reference_velocity_given(self, Lam, eta_i, eta_vi, nu_vi, v_d, l_i, l_dot_i):
+        """`reference_velocity` with the formation's l_i, l_i_dot given."""
         s1 = self.tracking_error(eta_i, eta_vi)
-        f2 = self.guidance.f2(eta_vi, nu_vi, v_d, t, i)
-        return -Lam @ s1 + rotation(eta_i[2]).T @ (rotation(eta_vi[2]) @ f2)
+        f2 = self.guidance.f2_given(eta_vi, nu_vi, v_d, l_i, l_dot_i)
+        return -linalg3.matvec(Lam, s1) + rotate(eta_i[..., 2], rotate(eta_vi[..., 2], f2), transpose=True)
 
     def tracking_law(self, vessel, K_d, K_p, Lam, eta_i, nu_i, b_hat_i, eta_vi, nu_vi, nu_vi_dot, v_d, v_d_dot, t, i):
         """Adaptive backstepping law (3.80) for real vessel i.
@@ -132,20 +137,30 @@ class ClosedLoopGuidance(Design):
         nu_ri_dot by a jvp along (eta_i_dot, eta_vi_dot, nu_vi_dot, v_d_dot, 1).
         Returns (tau_i, s_1i, s_2i, nu_ri).
         """
-        R = rotation(eta_i[2])
-        Rv = rotation(eta_vi[2])
-        nu_r_fn = lambda e, ev, nv, vd, tt: self.reference_velocity(Lam, e, ev, nv, vd, tt, i)  # noqa: E731
+        jet = jax.tree_util.tree_map(lambda x: x[i], self.guidance.formation_jet(t))
+        return self.tracking_law_given(vessel, K_d, K_p, Lam, eta_i, nu_i, b_hat_i, eta_vi, nu_vi, nu_vi_dot, v_d,
+                                       v_d_dot, jet)
+
+    def tracking_law_given(self, vessel, K_d, K_p, Lam, eta_i, nu_i, b_hat_i, eta_vi, nu_vi, nu_vi_dot, v_d, v_d_dot,
+                           jet_i):
+        """`tracking_law` with the vessel's formation jet (l_i, l_i_dot, l_i_ddot) given; also
+        for all vessels at once (stacked arguments, v_d and v_d_dot shared: no vmap over vessels)."""
+        l_i, l_dot_i, l_ddot_i = jet_i
         nu_r, nu_r_dot = jax.jvp(
-            nu_r_fn, (eta_i, eta_vi, nu_vi, v_d, t), (R @ nu_i, Rv @ nu_vi, nu_vi_dot, v_d_dot, unit_rate(t))
+            lambda e, ev, nv, vd, l, ld: self.reference_velocity_given(Lam, e, ev, nv, vd, l, ld),
+            (eta_i, eta_vi, nu_vi, v_d, l_i, l_dot_i),
+            (rotate(eta_i[..., 2], nu_i), rotate(eta_vi[..., 2], nu_vi), nu_vi_dot, jnp.broadcast_to(v_d_dot, v_d.shape),
+             l_dot_i, l_ddot_i),
         )
         s1 = self.tracking_error(eta_i, eta_vi)
         s2 = nu_i - nu_r
         tau = (
-            -K_p @ s1
-            - R.T @ b_hat_i
-            + (vessel.damping(nu_i) + vessel.coriolis(nu_i)) @ nu_r
-            + vessel.M @ nu_r_dot
-            - K_d @ s2
+            -linalg3.matvec(K_p, s1)
+            - rotate(eta_i[..., 2], b_hat_i, transpose=True)
+            + vessel.damping_force(nu_i, nu_r)
+            + vessel.coriolis_force(nu_i, nu_r)
+            + linalg3.matvec(vessel.M, nu_r_dot)
+            - linalg3.matvec(K_d, s2)
         )
         return tau, s1, s2, nu_r
 
@@ -155,21 +170,19 @@ class ClosedLoopGuidance(Design):
         tracking laws (3.80), (3.81) of the real vessels."""
         g = self.guidance
         eta, nu, eta_v, nu_v, theta, b_hat = y["eta"], y["nu"], y["eta_v"], y["nu_v"], y["theta"], y["b_hat"]
-        idx = jnp.arange(self.r)
-        Rs = jax.vmap(rotation)(eta[:, 2])
 
         # guidance system: Design 1 on the virtual vessels (3.83)-(3.87), delta_vi (3.94) added to alpha_i
-        s1 = jax.vmap(self.tracking_error)(eta, eta_v)
-        delta_v = jax.vmap(self.attraction)(eta, eta_v, self.K_p, s1)
+        s1 = self.tracking_error(eta, eta_v)
+        delta_v = self.attraction(eta, eta_v, self.K_p, s1)
         c = g.coordination(t, eta_v, nu_v, theta, extra_input=delta_v, links=sensed.links)
         tau_v, nu_v_dot, zeta, v_d, v_d_dot = c["tau_command"], c["nu_dot"], c["zeta"], c["v_d"], c["v_d_dot"]
         z = c["z"]
 
         # tracking controllers (3.80), (3.81)
-        tau_cmd, s1, s2, nu_r = jax.vmap(
-            self.tracking_law, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None, None, 0)
-        )(self.vessels, self.K_d, self.K_p, self.Lambda, eta, nu, b_hat, eta_v, nu_v, nu_v_dot, v_d, v_d_dot, t, idx)
-        b_hat_rate = jnp.einsum("rij,rjk,rk->ri", self.Gamma, Rs, s2)
+        tau_cmd, s1, s2, nu_r = self.tracking_law_given(
+            self.vessels, self.K_d, self.K_p, self.Lambda, eta, nu, b_hat, eta_v, nu_v, nu_v_dot, v_d, v_d_dot,
+            g.formation_jet(t))
+        b_hat_rate = linalg3.matvec(self.Gamma, rotate(eta[:, 2], s2))
         estimating = sensed.estimator
         b_hat_dot = estimating[:, None] * b_hat_rate
 

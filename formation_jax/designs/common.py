@@ -11,7 +11,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .. import closed_loop
+from .. import closed_loop, linalg3
 
 
 class Design(eqx.Module):
@@ -68,7 +68,7 @@ def unit_rate(t):
 
 def quadratic_sum(x, W):
     """sum_i x_i^T W_i x_i for x (r, n) and W (r, n, n)."""
-    return jnp.sum(jnp.einsum("ri,rij,rj->r", x, W, x))
+    return jnp.sum(linalg3.quadratic(x, W))
 
 
 def along(f, primals, tangents):
@@ -90,6 +90,19 @@ def resolve_acceleration(tau_fn, dtau_dnudot, vessel, nu):
     Returns (tau_command, nu_dot_model).
     """
     tau0 = tau_fn(jnp.zeros_like(nu))
-    rhs = tau0 - (vessel.coriolis(nu) + vessel.damping(nu)) @ nu
-    nu_dot = jnp.linalg.solve(vessel.M - dtau_dnudot, rhs)
-    return tau0 + dtau_dnudot @ nu_dot, nu_dot
+    rhs = tau0 - vessel.coriolis_force(nu) - vessel.damping_force(nu)
+    nu_dot = linalg3.solve(vessel.M - dtau_dnudot, rhs)
+    return tau0 + linalg3.matvec(dtau_dnudot, nu_dot), nu_dot
+
+
+def jacobian_columns(f, x):
+    """df/dx of f: R^n -> R^m at x as an (m, n) matrix, one forward-mode jvp per column,
+    unrolled (n is 3 here): unlike jax.jacfwd's vmap over the basis, the columns stay
+    elementwise under an outer vmap and fuse (linalg3's docstring).
+
+    Leading axes of x are independent copies (vessels): f must act on each row of x
+    separately; the result then has shape (..., m, n), one Jacobian per row."""
+    n = x.shape[-1]
+    basis = jnp.eye(n, dtype=x.dtype)
+    cols = [jax.jvp(f, (x,), (jnp.broadcast_to(basis[k], x.shape),))[1] for k in range(n)]
+    return jnp.stack(cols, axis=-1)

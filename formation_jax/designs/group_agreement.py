@@ -18,6 +18,12 @@ f_1i_dot, f_2i_dot and v_d_dot come from forward-mode autodiff along the
 trajectory; the dependence of f_2i_dot on the vessel's own yaw acceleration
 is resolved as in (3.59)-(3.61) by `resolve_acceleration`.
 
+For speed under vmap over thousands of scenarios (benchmarks/RESULTS.md), the
+guidance layer is linearized once (`guidance_along`) instead of being evaluated
+again inside each jvp, the formation's (l, l_dot, l_ddot) are computed once for
+all vessels (`formation_jet`), and the small matrix algebra is elementwise
+(`linalg3`, `kinematics.rotate`): no dot ops, scatters or LAPACK calls in the loop.
+
 The pieces (`guidance`, `vessel_law`, ...) are methods with explicit
 arguments so that Design 2 can run them on its virtual vessels.
 """
@@ -33,12 +39,13 @@ import jax.numpy as jnp
 from ..activation import Exponential, One, QuadraticPotential
 from ..closed_loop import Control
 from ..faults import NoFaults
-from ..kinematics import angle_error, rotation
+from .. import linalg3
+from ..kinematics import angle_error, rotate, rotation, with_heading
 from ..paths import Path
 from ..schedules import Schedule
 from ..speed import SpeedAssignment
 from ..vessel import Vessel
-from .common import Design, quadratic_sum, resolve_acceleration, unit_rate
+from .common import Design, jacobian_columns, quadratic_sum, resolve_acceleration, unit_rate
 
 
 class GroupAgreement(Design):
@@ -79,25 +86,34 @@ class GroupAgreement(Design):
     def r(self):
         return self.B.shape[0]
 
+    def formation_jet(self, t):
+        """(l, l_dot, l_ddot) of the formation at t, each (r, 3), by nested jvps of the schedule."""
+        first = lambda tt: jax.jvp(self.formation, (tt,), (unit_rate(tt),))  # noqa: E731
+        (l, l_dot), (_, l_ddot) = jax.jvp(first, (t,), (unit_rate(t),))
+        return l, l_dot, l_ddot
+
+    @staticmethod
+    def frame_offset(eta_i, l_i):
+        """f_1i = R(psi_i - psi_ci) l_i (3.1) for a given l_i (any leading axes)."""
+        return rotate(eta_i[..., 2] - l_i[..., 2], l_i)
+
     def f1(self, eta_i, t, i):
         """f_1i(eta_i, t) = R(psi_i - psi_ci(t)) l_i(t)  (3.1)."""
-        l_i = self.formation(t)[i]
-        return rotation(eta_i[2] - l_i[2]) @ l_i
+        return self.frame_offset(eta_i, self.formation(t)[i])
 
     def frp(self, eta, t):
         """x_0i = eta_i - f_1i for all vessels (3.1), shape (r, 3)."""
-        return eta - jax.vmap(self.f1, in_axes=(0, None, 0))(eta, t, jnp.arange(self.r))
+        return eta - self.frame_offset(eta, self.formation(t))
 
     def sync_errors(self, x0):
         """z_k = sum_i b_ik x_0i (3.12), orientation by Algorithm 1; shape (p, 3)."""
-        z = self.B.T @ x0
-        return z.at[:, 2].set(angle_error(z[:, 2], 0.0))
+        z = linalg3.matmul(self.B.T, x0)
+        return with_heading(z, angle_error(z[:, 2], 0.0))
 
     def path_error(self, x0_leader, theta):
         """q = x_0j* - p_d(theta) (3.15), orientation by Algorithm 1."""
         pd = self.path(theta)
-        q = x0_leader - pd
-        return q.at[2].set(angle_error(x0_leader[2], pd[2]))
+        return with_heading(x0_leader - pd, angle_error(x0_leader[2], pd[2]))
 
     def activations(self, z, q, links=None):
         """(sigma_1, sigma_2, beta) of |z|_L1^2 and |q|_L2^2 (3.17)-(3.19).
@@ -107,66 +123,98 @@ class GroupAgreement(Design):
         if links is not None:
             z = z * links[:, None]
         zf = z.reshape(-1)
-        sz = zf @ self.L1 @ zf
-        sq = q @ self.L2 @ q
+        sz = linalg3.quadratic(zf, self.L1)
+        sq = linalg3.quadratic(q, self.L2)
         return self.sigma1(sz), self.sigma2(sz), self.beta(sq)
 
-    def guidance(self, eta, theta, t, links=None):
-        """Common velocity input v_d (3.19) and theta_dot (3.20), (3.22) from the vessels' poses."""
+    def guidance_terms(self, eta, theta, t, links=None):
+        """The guidance layer at once: x0, z, q, the activations, v_s, v_d (3.19) and
+        theta_dot (3.20), (3.22), from the vessels' poses (a dict)."""
         x0 = self.frp(eta, t)
         z = self.sync_errors(x0)
         q = self.path_error(x0[self.leader], theta)
         s1, s2, b = self.activations(z, q, links)
         pd1 = self.path.d1(theta)
         vs = self.speed.v_s(theta, t)
-        v_d = s1 * (self.A @ q) + s2 * b * pd1 * vs
-        omega = -2.0 * self.speed.mu(theta) * (q @ self.P @ pd1)
+        v_d = s1 * linalg3.matvec(self.A, q) + s2 * b * pd1 * vs
+        omega = -2.0 * self.speed.mu(theta) * linalg3.quadratic(q, self.P, pd1)
         theta_dot = s2 * b * vs - omega
-        return v_d, theta_dot
+        return {"x0": x0, "z": z, "q": q, "sigma1": s1, "sigma2": s2, "beta": b, "v_s": vs, "v_d": v_d,
+                "theta_dot": theta_dot}
+
+    def guidance(self, eta, theta, t, links=None):
+        """Common velocity input v_d (3.19) and theta_dot (3.20), (3.22) from the vessels' poses."""
+        g = self.guidance_terms(eta, theta, t, links)
+        return g["v_d"], g["theta_dot"]
+
+    def guidance_along(self, eta, eta_dot, theta, t, links=None):
+        """(guidance_terms, their time derivatives along (eta_dot, theta_dot, 1)): one
+        linearization, so the guidance layer is evaluated once."""
+        g, rate = jax.linearize(lambda e, th, tt: self.guidance_terms(e, th, tt, links), eta, theta, t)
+        return g, rate(eta_dot, g["theta_dot"], unit_rate(t))
 
     def guidance_rates(self, eta, eta_dot, theta, t, links=None):
-        """(v_d, v_d_dot, theta_dot): v_d_dot by a jvp along (eta_dot, theta_dot, 1)."""
-        _, theta_dot = self.guidance(eta, theta, t, links)
-        v_d, v_d_dot = jax.jvp(
-            lambda e, th, tt: self.guidance(e, th, tt, links)[0], (eta, theta, t), (eta_dot, theta_dot, unit_rate(t))
-        )
-        return v_d, v_d_dot, theta_dot
+        """(v_d, v_d_dot, theta_dot): v_d_dot along (eta_dot, theta_dot, 1)."""
+        g, rate = self.guidance_along(eta, eta_dot, theta, t, links)
+        return g["v_d"], rate["v_d"], g["theta_dot"]
 
     def synchronization_input(self, eta, z, links=None):
         """alpha_i = -R(psi_i)^T sum_k b_ik gamma_k(z_k) (3.11), shape (r, 3).
 
         A lost link (availability 0 in `links`) contributes nothing to either end."""
-        gam = jax.vmap(self.potential.gradient)(z)  # (p, 3)
+        gam = self.potential.gradient(z)  # (p, 3)
         if links is not None:
             gam = gam * links[:, None]
-        force = self.B @ gam  # (r, 3), Earth frame
-        return -jnp.einsum("rji,rj->ri", jax.vmap(rotation)(eta[:, 2]), force)
+        force = linalg3.matmul(self.B, gam)  # (r, 3), Earth frame
+        return -rotate(eta[:, 2], force, transpose=True)
+
+    def f2_given(self, eta_i, nu_i, v_d, l_i, l_dot_i):
+        """f_2i = R(psi_i)^T (f_1i_dot + v_d) (Sec. 3.2.3.1) for given l_i, l_i_dot;
+        f_1i_dot by a jvp along (R(psi_i) nu_i, l_i_dot)."""
+        _, f1_dot = jax.jvp(self.frame_offset, (eta_i, l_i), (rotate(eta_i[..., 2], nu_i), l_dot_i))
+        return rotate(eta_i[..., 2], f1_dot + v_d, transpose=True)
 
     def f2(self, eta_i, nu_i, v_d, t, i):
-        """f_2i = R(psi_i)^T (f_1i_dot + v_d) (Sec. 3.2.3.1); f_1i_dot by jvp."""
-        R = rotation(eta_i[2])
-        _, f1_dot = jax.jvp(lambda e, tt: self.f1(e, tt, i), (eta_i, t), (R @ nu_i, unit_rate(t)))
-        return R.T @ (f1_dot + v_d)
+        """f_2i = R(psi_i)^T (f_1i_dot + v_d) (Sec. 3.2.3.1) with l_i(t) of the schedule."""
+        l, l_dot = jax.jvp(self.formation, (t,), (unit_rate(t),))
+        return self.f2_given(eta_i, nu_i, v_d, l[i], l_dot[i])
 
     def vessel_law(self, vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, t, i):
         """Control law (3.9) for one vessel, acceleration resolved as (3.60).
 
         Returns (tau_i, nu_dot_i (model), zeta_i).
         """
-        R = rotation(eta_i[2])
-        f2_fn = lambda e, n, vd, tt: self.f2(e, n, vd, tt, i)  # noqa: E731
-        f2 = f2_fn(eta_i, nu_i, v_d, t)
+        jet = jax.tree_util.tree_map(lambda x: x[i], self.formation_jet(t))
+        return self.vessel_law_given(vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, jet)
+
+    def vessel_law_given(self, vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, jet_i):
+        """`vessel_law` with the vessel's formation jet (l_i, l_i_dot, l_i_ddot) given.
+        Also for all vessels at once: stacked `vessel`, K_d (r, 3, 3), eta_i, nu_i,
+        alpha_i and the jet (r, 3), v_d and v_d_dot (3,) shared (no vmap over vessels).
+
+        f_2i_dot = df_2i/dt along (R nu_i, nu_dot_i, v_d_dot, l_i_dot, l_i_ddot) is affine
+        in nu_dot_i: its part without nu_dot_i by one jvp, the columns of df_2i/dnu_i by
+        three (`jacobian_columns`); (3.60) is then solved in closed form.
+        """
+        l_i, l_dot_i, l_ddot_i = jet_i
+        psi = eta_i[..., 2]
+        eta_dot = rotate(psi, nu_i)
+        f2, f2_dot0 = jax.jvp(self.f2_given, (eta_i, nu_i, v_d, l_i, l_dot_i),
+                              (eta_dot, jnp.zeros_like(nu_i), v_d_dot, l_dot_i, l_ddot_i))
+        df2_dnu = jacobian_columns(lambda n: self.f2_given(eta_i, n, v_d, l_i, l_dot_i), nu_i)
         zeta = nu_i - f2
-
-        def tau_fn(nu_dot):
-            _, f2_dot = jax.jvp(f2_fn, (eta_i, nu_i, v_d, t), (R @ nu_i, nu_dot, v_d_dot, unit_rate(t)))
-            return (vessel.damping(nu_i) + vessel.coriolis(nu_i)) @ f2 + vessel.M @ f2_dot - K_eff @ zeta + alpha_i
-
         # Earth frame (Appendix D, (19)): K_d acts on x0_dot - v_d = R zeta, i.e. R^T K_d R on zeta;
         # for K_d = diag(a, a, b) the two forms coincide.
-        K_eff = R.T @ K_d @ R if self.damping_frame == "earth" else K_d
+        if self.damping_frame == "earth":
+            damp = rotate(psi, linalg3.matvec(K_d, rotate(psi, zeta)), transpose=True)
+        else:
+            damp = linalg3.matvec(K_d, zeta)
+        base = vessel.damping_force(nu_i, f2) + vessel.coriolis_force(nu_i, f2) - damp + alpha_i
 
-        J = vessel.M @ jax.jacfwd(f2_fn, argnums=1)(eta_i, nu_i, v_d, t)
+        def tau_fn(nu_dot):
+            return base + linalg3.matvec(vessel.M, f2_dot0 + linalg3.matvec(df2_dnu, nu_dot))
+
+        J = linalg3.matmul(vessel.M, df2_dnu)
         tau, nu_dot = resolve_acceleration(tau_fn, J, vessel, nu_i)
         return tau, nu_dot, zeta
 
@@ -180,32 +228,27 @@ class GroupAgreement(Design):
         (eta_dot), the guidance (x0, z, q, v_d, v_d_dot, theta_dot), the commanded tau,
         the model acceleration nu_dot of (3.60), zeta, and the diagnostic `signals`.
         """
-        Rs = jax.vmap(rotation)(eta[:, 2])
-        eta_dot = jnp.einsum("rij,rj->ri", Rs, nu)
-        x0 = self.frp(eta, t)
-        z = self.sync_errors(x0)
-        q = self.path_error(x0[self.leader], theta)
-        v_d, v_d_dot, theta_dot = self.guidance_rates(eta, eta_dot, theta, t, links)
+        eta_dot = rotate(eta[:, 2], nu)
+        g, rate = self.guidance_along(eta, eta_dot, theta, t, links)
+        z, q, v_d, v_d_dot, theta_dot = g["z"], g["q"], g["v_d"], rate["v_d"], g["theta_dot"]
         alpha = self.synchronization_input(eta, z, links)
         inputs = alpha if extra_input is None else alpha + extra_input
-        tau, nu_dot, zeta = jax.vmap(self.vessel_law, in_axes=(0, 0, 0, 0, None, None, 0, None, 0))(
-            self.vessels, self.K_d, eta, nu, v_d, v_d_dot, inputs, t, jnp.arange(self.r)
-        )
-        s1, s2, b = self.activations(z, q, links)
+        tau, nu_dot, zeta = self.vessel_law_given(self.vessels, self.K_d, eta, nu, v_d, v_d_dot, inputs,
+                                                  self.formation_jet(t))
         signals = {
-            "x0": x0,
+            "x0": g["x0"],
             "z": z,
             "q": q,
             "zeta": zeta,
             "v_d": v_d,
             "theta_dot": theta_dot,
-            "v_s": self.speed.v_s(theta, t),
+            "v_s": g["v_s"],
             "path_speed": theta_dot * self.path.speed_norm(theta),  # speed of p_d(theta) [m/s]
             "p_d": self.path(theta),
             "U_d": self.speed.U_d(t),
-            "sigma1": s1,
-            "sigma2": s2,
-            "beta": b,
+            "sigma1": g["sigma1"],
+            "sigma2": g["sigma2"],
+            "beta": g["beta"],
         }
         return {"eta_dot": eta_dot, "theta_dot": theta_dot, "tau_command": tau, "nu_dot": nu_dot, "zeta": zeta,
                 "z": z, "q": q, "v_d": v_d, "v_d_dot": v_d_dot, "signals": signals}
