@@ -15,10 +15,15 @@ shared machine):
   scipy_rk45     scipy solve_ivp(RK45) over the NumPy right-hand side of baseline_numpy.py,
                  on a few starts (per-scenario time extrapolated)
 
+Throughput is given per wall second and per CPU second of the process (time.process_time):
+on a loaded machine the process is descheduled for much of the wall time, and the CPU
+time is the fairer measure; on a quiet machine the two agree.
+
 Accuracy: max over starts of the final position error against numbalsoda DOP853 at
 rtol = atol = 1e-12 (the numba right-hand side is checked equal to formation_jax's
 vector field first). Also reported: evaluations per scenario, idle lanes of fj_vmap,
-the vector field's cost per scenario-evaluation (standalone, same layout), flops per
+the vector field's CPU cost per scenario-evaluation (standalone, same layout; the time
+split divides it by the CPU time per scenario), flops per
 evaluation (XLA cost analysis) and the fraction of the core's FP64 peak.
 
     taskset -c 1 python benchmarks/bench_throughput.py            # full (N = 1000, 5 rounds)
@@ -70,13 +75,22 @@ def load():
         return float("nan")
 
 
+def same_design(base, p):
+    """Monte Carlo `vary`: every scenario is the base design (only the starts differ)."""
+    return base
+
+
+def no_summary(design, traj):
+    return {}
+
+
 def position_error(eta_final, ref_flat, r):
     ref = ref_flat[:, : 3 * r].reshape(-1, r, 3)
     return float(np.max(np.abs(np.asarray(eta_final)[..., :2] - ref[..., :2])))
 
 
 def vf_cost(design, y0s, layout, reps):
-    """Median seconds per scenario-evaluation of the jit(vmap) vector field, and its XLA flops."""
+    """Median CPU seconds per scenario-evaluation of the jit(vmap) vector field, and its XLA flops."""
     N = jax.tree_util.tree_leaves(y0s)[0].shape[0]
     t = jnp.asarray(10.0)
     if layout == "last":
@@ -91,9 +105,9 @@ def vf_cost(design, y0s, layout, reps):
     jax.block_until_ready(f(x))
     ts = []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         jax.block_until_ready(f(x))
-        ts.append(time.perf_counter() - t0)
+        ts.append(time.process_time() - t0)
     return float(np.median(ts)) / N, float(ca.get("flops", np.nan)) / N, float(ca.get("transcendentals", np.nan)) / N
 
 
@@ -200,8 +214,8 @@ def main():
             lambda o: (np.asarray(o.num_steps), np.asarray(o.num_rejected_steps)))
 
     def mc():
-        return montecarlo.solve_batch(d, lambda base, p: base, params, y0s, ts, st, chunk_size=min(args.chunk, N),
-                                      summary=lambda des, tr: {})
+        return montecarlo.solve_batch(d, same_design, params, y0s, ts, st, chunk_size=min(args.chunk, N),
+                                      summary=no_summary)
 
     add("fj_montecarlo", mc, lambda o: o.final_state["eta"], lambda o: (o.num_steps, o.num_rejected_steps))
     for name, (run, data) in runners.items():
@@ -210,24 +224,28 @@ def main():
 
     # interleaved rounds
     times = {k: [] for k in systems}
+    cpu = {k: [] for k in systems}
     outs = {}
     for rnd in range(args.rounds):
         for name, (fn, _, _) in systems.items():
             if name in runners:
                 runners[name][1][0] = 0.0
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             o = fn()
             jax.block_until_ready(o)
             times[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
             outs[name] = o
             if name in runners:
                 peer_evals[name] = runners[name][1][0] / N
-        print(f"round {rnd + 1}: " + ", ".join(f"{k} {N / times[k][-1]:.0f}/s" for k in systems), flush=True)
+        print(f"round {rnd + 1}: " + ", ".join(f"{k} {N / times[k][-1]:.0f}/s (cpu {N / cpu[k][-1]:.0f}/s)"
+                                                for k in systems), flush=True)
 
     rows = []
     for name, (fn, eta_of, steps_of) in systems.items():
         med = float(np.median(times[name]))
-        row = {"system": name, "scenarios_per_s": N / med, "min_per_s": N / max(times[name]),
+        row = {"system": name, "scenarios_per_s": N / med, "scenarios_per_cpu_s": N / float(np.median(cpu[name])),
+               "min_per_s": N / max(times[name]),
                "max_per_s": N / min(times[name]), "compile_s": compile_s.get(name),
                "max_final_position_error_m": position_error(eta_of(outs[name]), reference, r)}
         if steps_of is not None:
@@ -241,8 +259,10 @@ def main():
             row["evals_per_scenario"] = peer_evals[name]
         rows.append(row)
     ref_rate = next((row["scenarios_per_s"] for row in rows if row["system"] == "lsoda"), None)
+    ref_cpu = next((row["scenarios_per_cpu_s"] for row in rows if row["system"] == "lsoda"), None)
     for row in rows:
         row["ratio_vs_lsoda"] = row["scenarios_per_s"] / ref_rate if ref_rate else None
+        row["cpu_ratio_vs_lsoda"] = row["scenarios_per_cpu_s"] / ref_cpu if ref_cpu else None
 
     # the vector field alone and the time split
     reps = 5 if args.quick else 15
@@ -254,7 +274,7 @@ def main():
     for row in rows:
         if row["system"].startswith("fj_") and "evals_per_scenario" in row:
             layout = "last" if row["system"].startswith("fj_many") else "lead"
-            t_per = 1.0 / row["scenarios_per_s"]
+            t_per = 1.0 / row["scenarios_per_cpu_s"]
             vf_t = row["evals_per_scenario"] * meta[f"vf_us_per_eval_{layout}"] * 1e-6
             row["vector_field_fraction"] = min(vf_t / t_per, 1.0)
             row["fp64_peak_fraction"] = (row["evals_per_scenario"] * meta["vf_flops_per_eval"] / t_per) / (
@@ -264,28 +284,32 @@ def main():
         from scipy.integrate import solve_ivp
 
         base = from_design(d, l=np.asarray(d.formation.initial), U_d=float(d.speed.U_d.initial), beta_rate=None)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         errs = []
         for i in range(args.scipy):
             s = solve_ivp(base.rhs, (0.0, problem.T_FINAL), U0[i], method="RK45", rtol=tol, atol=tol)
             errs.append(np.max(np.abs(s.y[:3 * r, -1].reshape(r, 3)[:, :2] - reference[i, :3 * r].reshape(r, 3)[:, :2])))
         per = (time.perf_counter() - t0) / args.scipy
+        per_cpu = (time.process_time() - c0) / args.scipy
         rows.append({"system": f"scipy_rk45 ({args.scipy} starts)", "scenarios_per_s": 1.0 / per,
+                     "scenarios_per_cpu_s": 1.0 / per_cpu, "cpu_ratio_vs_lsoda": (1.0 / per_cpu) / ref_cpu if ref_cpu else None,
                      "max_final_position_error_m": float(max(errs)),
                      "ratio_vs_lsoda": (1.0 / per) / ref_rate if ref_rate else None})
     meta["load_end"] = load()
 
     print()
-    print(f"| system | scenarios/s (median of {args.rounds}; range) | vs LSODA | max final position error [m] | "
-          "evals/scenario | steps (rejected) | compile [s] |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"| system | scenarios/s (median of {args.rounds}; range) | vs LSODA | per CPU-s | vs LSODA (CPU) | "
+          "max final position error [m] | evals/scenario | steps (rejected) | compile [s] |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         rng = f" ({row['min_per_s']:.0f}-{row['max_per_s']:.0f})" if "min_per_s" in row else ""
         ratio = f"{row['ratio_vs_lsoda']:.2f}" if row.get("ratio_vs_lsoda") else "-"
         ev = f"{row['evals_per_scenario']:.0f}" if "evals_per_scenario" in row else "-"
         stp = f"{row['max_steps']} ({row['mean_rejected']:.0f})" if "max_steps" in row else "-"
         comp = f"{row['compile_s']:.1f}" if row.get("compile_s") else "-"
-        print(f"| {row['system']} | {row['scenarios_per_s']:.0f}{rng} | {ratio} | "
+        cps = f"{row['scenarios_per_cpu_s']:.0f}" if "scenarios_per_cpu_s" in row else "-"
+        cr = f"{row['cpu_ratio_vs_lsoda']:.2f}" if row.get("cpu_ratio_vs_lsoda") else "-"
+        print(f"| {row['system']} | {row['scenarios_per_s']:.0f}{rng} | {ratio} | {cps} | {cr} | "
               f"{row['max_final_position_error_m']:.1e} | {ev} | {stp} | {comp} |")
     print()
     print(f"vector field alone: {meta['vf_us_per_eval_lead']:.2f} us/scenario-eval (scenario axis first), "

@@ -18,11 +18,17 @@ def rotation(psi):
 
 @jax.custom_jvp
 def cos_sin(psi):
-    """(cos psi, sin psi), computed once: XLA's CPU fusion would otherwise recompute the
-    pair inside every fused loop that reads it (measured: 126 instead of 64 transcendentals
-    per Design 1 evaluation); the optimization barrier makes the pair one materialized
-    value. Differentiable to any order (its jvp reuses the pair)."""
-    return jax.lax.optimization_barrier((jnp.cos(psi), jnp.sin(psi)))
+    """(cos psi, sin psi), computed once per evaluation of the closed loop.
+
+    XLA's CPU fusion duplicates an elementwise producer into every fused loop that
+    reads it; sin and cos (~20 ns each in float64) were recomputed 17 times per heading
+    in Design 1's vector field (126 transcendentals per evaluation, 70% of its time;
+    benchmarks/RESULTS.md). A product with the 2x2 identity is a dot op, which XLA
+    neither fuses nor simplifies away: the pair is computed once, stored, and read by
+    every consumer. An optimization barrier does not do this (the CPU pipeline removes
+    it before fusion). Differentiable to any order: the jvp reuses the pair."""
+    v = jnp.stack([jnp.cos(psi), jnp.sin(psi)], -1) @ jnp.eye(2, dtype=jnp.result_type(psi, float))
+    return v[..., 0], v[..., 1]
 
 
 @cos_sin.defjvp

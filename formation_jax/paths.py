@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .kinematics import cos_sin
+
 
 class Path(eqx.Module):
     """Base class: subclasses implement `position(theta) -> array (2,)`."""
@@ -67,9 +69,8 @@ class Ellipse(Path):
     center: tuple = (0.0, 0.0)
 
     def position(self, theta):
-        return jnp.stack(
-            [self.center[0] + self.R1 * jnp.cos(self.k * theta), self.center[1] - self.R2 * jnp.sin(self.k * theta)]
-        )
+        c, s = cos_sin(self.k * theta)  # once per evaluation (kinematics.cos_sin)
+        return jnp.stack([self.center[0] + self.R1 * c, self.center[1] - self.R2 * s])
 
     def sample_range(self):
         return (0.0, 2 * np.pi / abs(self.k))
@@ -90,7 +91,7 @@ class SineWave(Path):
     def position(self, theta):
         return jnp.stack(
             [
-                self.offset[0] + self.amplitude * jnp.sin(2 * jnp.pi * theta / self.wavelength),
+                self.offset[0] + self.amplitude * cos_sin(2 * jnp.pi * theta / self.wavelength)[1],
                 self.offset[1] + theta * jnp.ones_like(theta),
             ]
         )

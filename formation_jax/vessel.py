@@ -32,8 +32,7 @@ class Vessel(eqx.Module):
 
     def damping(self, nu):
         """D(nu) of (B.3)."""
-        a = self.speed_magnitudes(nu)
-        return self.D_L + self.D_u * a[0] + self.D_v * a[1] + self.D_r * a[2]
+        return self.damping_matrices(nu)
 
     def coriolis(self, nu):
         """C(nu), skew-symmetric (2.8), from the mass matrix (B.10).
@@ -55,10 +54,12 @@ class Vessel(eqx.Module):
 
     def damping_force(self, nu, w=None):
         """D(nu) w (default w = nu) of (B.3), elementwise."""
-        w = nu if w is None else w
-        a = self.speed_magnitudes(nu)
-        return (linalg3.matvec(self.D_L, w) + a[..., 0:1] * linalg3.matvec(self.D_u, w)
-                + a[..., 1:2] * linalg3.matvec(self.D_v, w) + a[..., 2:3] * linalg3.matvec(self.D_r, w))
+        return linalg3.matvec(self.damping_matrices(nu), nu if w is None else w)
+
+    def damping_matrices(self, nu):
+        """D(nu) (..., 3, 3) for nu (..., 3): `damping` for any leading axes."""
+        a = self.speed_magnitudes(nu)[..., None, None]
+        return self.D_L + self.D_u * a[..., 0, :, :] + self.D_v * a[..., 1, :, :] + self.D_r * a[..., 2, :, :]
 
     def acceleration(self, psi, nu, tau, b=None):
         """nu_dot from (2.9b): M^-1 (tau + R(psi)^T b - C(nu) nu - D(nu) nu)."""

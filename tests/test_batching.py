@@ -99,6 +99,28 @@ def test_batch_with_max_steps_reached_in_one_scenario(runs):
     assert_traj_equal(index(batch, 2), single[2])
 
 
+def test_shared_step_batch_equals_unbatched_and_isolates_a_failure(runs):
+    """simulate.solve_many (one shared step, scenario axis innermost) with a NaN scenario in the
+    middle: the NaN one fails alone; the others end where their own solves end, within the
+    solver tolerance (the shared step is at most each scenario's own, so no looser); the
+    step count is that of the batch, at least the largest single solve's."""
+    d, ys, single, _ = runs
+    bad = dict(ys[1])
+    bad["eta"] = bad["eta"].at[0, 0].set(jnp.nan)
+    sol = eqx.filter_jit(simulate.solve_many)(lambda p: d, jnp.zeros(3), stack([ys[0], bad, ys[2]]), TS, SETTINGS,
+                                              save="ts")
+    np.testing.assert_array_equal(np.asarray(sol.success), [True, False, True])
+    assert sol.ys["eta"].shape == (3, TS.shape[0], 3, 3)
+    assert sol.final_state["nu"].shape == (3, 3, 3)
+    for i in (0, 2):
+        for key in ("eta", "nu", "theta"):
+            x, y = np.asarray(sol.ys[key][i]), np.asarray(single[i].ys[key])
+            assert np.abs(x - y).max() <= 1e-6 * (np.abs(y).max() + 1e-12), (i, key, np.abs(x - y).max())
+        np.testing.assert_array_equal(np.asarray(sol.final_state["eta"][i]), np.asarray(sol.ys["eta"][i, -1]))
+    assert len(set(np.asarray(sol.num_steps).tolist())) == 1
+    assert int(sol.num_steps[0]) >= max(int(single[i].num_steps) for i in (0, 2))
+
+
 # ------------------------------------------------------------------ gradients
 T_GRAD = jnp.array([0.0, 20.0])
 GRAD_SETTINGS = simulate.SolverSettings(rtol=1e-11, atol=1e-11, max_steps=4096)

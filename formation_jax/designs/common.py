@@ -95,14 +95,16 @@ def resolve_acceleration(tau_fn, dtau_dnudot, vessel, nu):
     return tau0 + linalg3.matvec(dtau_dnudot, nu_dot), nu_dot
 
 
-def jacobian_columns(f, x):
+def jacobian_columns(f, x, linear=False):
     """df/dx of f: R^n -> R^m at x as an (m, n) matrix, one forward-mode jvp per column,
     unrolled (n is 3 here): unlike jax.jacfwd's vmap over the basis, the columns stay
     elementwise under an outer vmap and fuse (linalg3's docstring).
 
     Leading axes of x are independent copies (vessels): f must act on each row of x
-    separately; the result then has shape (..., m, n), one Jacobian per row."""
+    separately; the result then has shape (..., m, n), one Jacobian per row.
+    linear=True: f is already linear (a jax.linearize map), applied to the basis directly."""
     n = x.shape[-1]
     basis = jnp.eye(n, dtype=x.dtype)
-    cols = [jax.jvp(f, (x,), (jnp.broadcast_to(basis[k], x.shape),))[1] for k in range(n)]
+    e = [jnp.broadcast_to(basis[k], x.shape) for k in range(n)]
+    cols = [f(ek) for ek in e] if linear else [jax.jvp(f, (x,), (ek,))[1] for ek in e]
     return jnp.stack(cols, axis=-1)

@@ -94,8 +94,10 @@ class GroupAgreement(Design):
 
     @staticmethod
     def frame_offset(eta_i, l_i):
-        """f_1i = R(psi_i - psi_ci) l_i (3.1) for a given l_i (any leading axes)."""
-        return rotate(eta_i[..., 2] - l_i[..., 2], l_i)
+        """f_1i = R(psi_i - psi_ci) l_i (3.1) for a given l_i (any leading axes), written
+        R(psi_i) R(psi_ci)^T l_i so that the only trigonometry of the vessel's own state is
+        that of psi_i, shared with every other rotation of the loop."""
+        return rotate(eta_i[..., 2], rotate(l_i[..., 2], l_i, transpose=True))
 
     def f1(self, eta_i, t, i):
         """f_1i(eta_i, t) = R(psi_i - psi_ci(t)) l_i(t)  (3.1)."""
@@ -199,9 +201,10 @@ class GroupAgreement(Design):
         l_i, l_dot_i, l_ddot_i = jet_i
         psi = eta_i[..., 2]
         eta_dot = rotate(psi, nu_i)
-        f2, f2_dot0 = jax.jvp(self.f2_given, (eta_i, nu_i, v_d, l_i, l_dot_i),
-                              (eta_dot, jnp.zeros_like(nu_i), v_d_dot, l_dot_i, l_ddot_i))
-        df2_dnu = jacobian_columns(lambda n: self.f2_given(eta_i, n, v_d, l_i, l_dot_i), nu_i)
+        f2, f2_lin = jax.linearize(self.f2_given, eta_i, nu_i, v_d, l_i, l_dot_i)
+        zero, no_v = jnp.zeros_like(nu_i), jnp.zeros_like(v_d)
+        f2_dot0 = f2_lin(eta_dot, zero, v_d_dot, l_dot_i, l_ddot_i)
+        df2_dnu = jacobian_columns(lambda n: f2_lin(zero, n, no_v, zero, zero), nu_i, linear=True)
         zeta = nu_i - f2
         # Earth frame (Appendix D, (19)): K_d acts on x0_dot - v_d = R zeta, i.e. R^T K_d R on zeta;
         # for K_d = diag(a, a, b) the two forms coincide.

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..simulate import SolverSettings, solve
+from ..simulate import SolverSettings, Trajectory, solve, solve_many
 
 
 def inter_vessel_distance_min(eta):
@@ -91,9 +91,34 @@ def _batched(base, params, y0s, ts, settings, vary, summary):
     return jax.vmap(one)(params, y0s)
 
 
+@eqx.filter_jit
+def _batched_shared(base, params, y0s, ts, settings, vary, summary):
+    """The compiled batch with one shared step for the chunk (simulate.solve_many: the
+    scenario axis innermost); the summaries are then computed per scenario as in `_batched`."""
+    sol = solve_many(lambda p: vary(base, p), params, y0s, ts, settings, save="ts")
+
+    def one(p, ys, ok, steps, rej, code):
+        d = vary(base, p)
+        tr = Trajectory(ts=ts, ys=ys, num_steps=steps, num_accepted_steps=steps - rej, num_rejected_steps=rej,
+                        result_code=code, success=ok)
+        s = summary(d, tr)
+        return {k: jnp.where(ok, v, jnp.nan) for k, v in s.items()}
+
+    summ = jax.vmap(one)(params, sol.ys, sol.success, sol.num_steps, sol.num_rejected_steps, sol.result_code)
+    return sol.success, sol.num_steps, sol.num_rejected_steps, sol.result_code, summ, sol.final_state
+
+
 def solve_batch(base, vary, params, y0s, ts, settings: SolverSettings = SolverSettings(), chunk_size=None,
-                summary=default_summary, devices=None) -> BatchResult:
-    """Solve N scenarios; see the module docstring."""
+                summary=default_summary, devices=None, stepping="per_scenario") -> BatchResult:
+    """Solve N scenarios; see the module docstring.
+
+    stepping: "per_scenario" (vmap of one diffrax solve per scenario: each keeps its own
+    step size) or "shared" (one solve per chunk with a step that every scenario of the
+    chunk accepts, scenario axis innermost: simulate.solve_many; benchmarks/RESULTS.md
+    compares the two). With "shared", num_steps is that of the chunk."""
+    if stepping not in ("per_scenario", "shared"):
+        raise ValueError(f"stepping must be 'per_scenario' or 'shared', got {stepping!r}")
+    batched = _batched if stepping == "per_scenario" else _batched_shared
     leaves = jax.tree_util.tree_leaves(y0s)
     N = int(leaves[0].shape[0])
     if N == 0:
@@ -119,7 +144,7 @@ def solve_batch(base, vary, params, y0s, ts, settings: SolverSettings = SolverSe
         if sharding is not None:
             p_c = jax.device_put(p_c, sharding)
             y_c = jax.device_put(y_c, sharding)
-        o = _batched(base, p_c, y_c, ts, settings, vary, summary)
+        o = batched(base, p_c, y_c, ts, settings, vary, summary)
         o = jax.tree_util.tree_map(lambda x: np.asarray(x)[: hi - lo], o)
         outs.append(o)
     wall = time.perf_counter() - start
