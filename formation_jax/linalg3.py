@@ -54,3 +54,20 @@ def solve(A, b):
     return jnp.stack(
         [c00 * b0 + c10 * b1 + c20 * b2, c01 * b0 + c11 * b1 + c21 * b2, c02 * b0 + c12 * b1 + c22 * b2], axis=-1
     ) / det[..., None]
+
+
+def materialize(tree):
+    """The same values, computed once and stored: each leaf (last axis n) goes through a
+    product with the n x n identity, a dot op, which XLA's CPU fusion neither duplicates into
+    its consumers nor simplifies away (kinematics.cos_sin has the measurements). For values
+    that many fused loops read, e.g. the guidance layer's outputs read by every vessel law."""
+
+    def one(x):
+        x = jnp.asarray(x)
+        if x.ndim == 0:
+            return (x[None] @ jnp.eye(1, dtype=x.dtype))[0]
+        return x @ jnp.eye(x.shape[-1], dtype=x.dtype)
+
+    import jax
+
+    return jax.tree_util.tree_map(one, tree)

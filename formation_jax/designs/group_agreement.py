@@ -205,6 +205,7 @@ class GroupAgreement(Design):
         zero, no_v = jnp.zeros_like(nu_i), jnp.zeros_like(v_d)
         f2_dot0 = f2_lin(eta_dot, zero, v_d_dot, l_dot_i, l_ddot_i)
         df2_dnu = jacobian_columns(lambda n: f2_lin(zero, n, no_v, zero, zero), nu_i, linear=True)
+        f2, f2_dot0, df2_dnu = linalg3.materialize((f2, f2_dot0, df2_dnu))
         zeta = nu_i - f2
         # Earth frame (Appendix D, (19)): K_d acts on x0_dot - v_d = R zeta, i.e. R^T K_d R on zeta;
         # for K_d = diag(a, a, b) the two forms coincide.
@@ -233,6 +234,7 @@ class GroupAgreement(Design):
         """
         eta_dot = rotate(eta[:, 2], nu)
         g, rate = self.guidance_along(eta, eta_dot, theta, t, links)
+        g, rate = linalg3.materialize((g, rate))  # read by every vessel law: computed once
         z, q, v_d, v_d_dot, theta_dot = g["z"], g["q"], g["v_d"], rate["v_d"], g["theta_dot"]
         alpha = self.synchronization_input(eta, z, links)
         inputs = alpha if extra_input is None else alpha + extra_input
