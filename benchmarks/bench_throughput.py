@@ -177,15 +177,17 @@ def main():
         reference, ok = runners["dop853"][0](rhs.address, U0, t_eval, 1e-12, 1e-12, data)
         meta["reference"] = f"numbalsoda DOP853 rtol = atol = 1e-12 ({time.perf_counter() - t0:.1f} s, all ok: {bool(ok.all())})"
     else:
-        # Design 2: the reference is formation_jax itself at 1e-12 (Dopri8, shared step)
-        st = simulate.SolverSettings(solver="Dopri8", rtol=1e-12, atol=1e-12, max_steps=400_000)
+        # Design 2: the reference is formation_jax itself at 1e-10 (Dopri8, shared step; 1e-12 took
+        # longer than the whole benchmark budget on the loaded machine; the errors measured at
+        # rtol = 1e-6 are ~1e-3..1e-2 m, four orders above this reference's)
+        st = simulate.SolverSettings(solver="Dopri8", rtol=1e-10, atol=1e-10, max_steps=400_000)
         if have_many:
             f = jax.jit(lambda y: simulate.solve_many(lambda p: d, jnp.zeros(N), y, ts, st).final_state)
         else:
             f = jax.jit(jax.vmap(lambda y: jax.tree_util.tree_map(lambda a: a[-1], simulate.solve(d, y, ts, st).ys)))
         fin = f(y0s)
         reference = np.concatenate([np.asarray(fin["eta"]).reshape(N, -1)], axis=1)
-        meta["reference"] = "formation_jax Dopri8 rtol = atol = 1e-12 (no numba peer for Design 2)"
+        meta["reference"] = "formation_jax Dopri8 rtol = atol = 1e-10 (no numba peer for Design 2)"
     print(meta["reference"], flush=True)
 
     # ---------------------------------------------------------- formation_jax

@@ -122,3 +122,35 @@ def test_kinematics_and_stack():
     assert s.M.shape == (3, 3, 3) and s.D_r.shape == (3, 3, 3)
     out = jax.vmap(lambda v, n: v.damping(n))(s, jnp.stack([nu, 2 * nu, -nu]))
     np.testing.assert_allclose(out[1], V.damping(2 * nu))
+
+
+def test_elementwise_forms_equal_the_matrix_forms():
+    """linalg3 and the elementwise force methods (the closed loop's hot path) against the
+    matrix forms: C(nu) w, D(nu) w, M^-1 b, A x, stacked over vessels."""
+    from formation_jax import linalg3
+    from formation_jax.kinematics import cos_sin, rotate
+
+    rng = np.random.default_rng(3)
+    nu, w = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+    s = vessel.stack([V] * 4)
+    for i in range(4):
+        np.testing.assert_allclose(s.coriolis_force(jnp.asarray(nu))[i], np.asarray(V.coriolis(jnp.asarray(nu[i]))) @ nu[i],
+                                   rtol=1e-13, atol=1e-6)
+        np.testing.assert_allclose(s.coriolis_force(jnp.asarray(nu), jnp.asarray(w))[i],
+                                   np.asarray(V.coriolis(jnp.asarray(nu[i]))) @ w[i], rtol=1e-13, atol=1e-6)
+        np.testing.assert_allclose(s.damping_force(jnp.asarray(nu), jnp.asarray(w))[i],
+                                   np.asarray(V.damping(jnp.asarray(nu[i]))) @ w[i], rtol=1e-13, atol=1e-6)
+    A = rng.normal(size=(5, 3, 3)) + 3 * np.eye(3)
+    b = rng.normal(size=(5, 3))
+    np.testing.assert_allclose(linalg3.solve(jnp.asarray(A), jnp.asarray(b)), np.linalg.solve(A, b[..., None])[..., 0],
+                               rtol=1e-12)
+    np.testing.assert_allclose(linalg3.matvec(jnp.asarray(A), jnp.asarray(b)), np.einsum("kij,kj->ki", A, b), rtol=1e-13)
+    X = rng.normal(size=(3, 4))
+    np.testing.assert_allclose(linalg3.matmul(jnp.asarray(A[0]), jnp.asarray(X)), A[0] @ X, rtol=1e-13)
+    np.testing.assert_allclose(linalg3.materialize(jnp.asarray(b)), b, rtol=0, atol=0)
+    psi = 0.7
+    np.testing.assert_allclose(rotate(psi, jnp.asarray(b)), b @ np.asarray(rotation(psi)).T, rtol=1e-14)
+    np.testing.assert_allclose(rotate(psi, jnp.asarray(b), transpose=True), b @ np.asarray(rotation(psi)), rtol=1e-14)
+    # cos_sin is differentiable to second order: d^2/dpsi^2 (cos, sin) = -(cos, sin)
+    d2 = jax.jacfwd(jax.jacfwd(lambda p: jnp.stack(cos_sin(p))))(psi)
+    np.testing.assert_allclose(d2, [-np.cos(psi), -np.sin(psi)], rtol=1e-14)
