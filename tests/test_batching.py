@@ -116,7 +116,8 @@ def test_shared_step_batch_equals_unbatched_and_isolates_a_failure(runs):
         for key in ("eta", "nu", "theta"):
             x, y = np.asarray(sol.ys[key][i]), np.asarray(single[i].ys[key])
             assert np.abs(x - y).max() <= 1e-6 * (np.abs(y).max() + 1e-12), (i, key, np.abs(x - y).max())
-        np.testing.assert_array_equal(np.asarray(sol.final_state["eta"][i]), np.asarray(sol.ys["eta"][i, -1]))
+        # the final state (SaveAt t1) is the state saved at ts[-1] (up to rounding of the interpolation)
+        np.testing.assert_allclose(np.asarray(sol.final_state["eta"][i]), np.asarray(sol.ys["eta"][i, -1]), rtol=1e-13)
     assert len(set(np.asarray(sol.num_steps).tolist())) == 1
     assert int(sol.num_steps[0]) >= max(int(single[i].num_steps) for i in (0, 2))
 

@@ -22,7 +22,9 @@ For speed under vmap over thousands of scenarios (benchmarks/RESULTS.md), the
 guidance layer is linearized once (`guidance_along`) instead of being evaluated
 again inside each jvp, the formation's (l, l_dot, l_ddot) are computed once for
 all vessels (`formation_jet`), and the small matrix algebra is elementwise
-(`linalg3`, `kinematics.rotate`): no dot ops, scatters or LAPACK calls in the loop.
+(`linalg3`, `kinematics.rotate`): no scatters or LAPACK calls in the loop, and dot ops
+only where a value is deliberately computed once (`kinematics.cos_sin`,
+`linalg3.materialize`: the guidance layer's outputs, read by every vessel law).
 
 The pieces (`guidance`, `vessel_law`, ...) are methods with explicit
 arguments so that Design 2 can run them on its virtual vessels.
