@@ -10,7 +10,7 @@ For each (r, N): scenarios per CPU second and per wall second of
   vmap   jit(vmap(simulate.solve)) (one step sequence per scenario)
 and the compiled executable's temporary memory per scenario (XLA memory analysis).
 
-    taskset -c 1 python benchmarks/bench_scaling.py                # full: N = 1..16384 at r = 3; r = 3..100 at N = 256
+    taskset -c 1 python benchmarks/bench_scaling.py                # full: N = 1..16384 at r = 3; r = 3..100 at N = 32
     taskset -c 1 python benchmarks/bench_scaling.py --quick
 Writes results_scaling.json and scaling.png.
 """
@@ -90,7 +90,7 @@ def main():
     ap.add_argument("--t-final", type=float, default=200.0)
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 4, 16, 64, 256, 1024, 4096, 16384])
     ap.add_argument("--rs", type=int, nargs="+", default=[3, 10, 30, 100])
-    ap.add_argument("--n-for-r", type=int, default=256)
+    ap.add_argument("--n-for-r", type=int, default=32)
     ap.add_argument("--vmap-max", type=int, default=4096, help="largest N for the vmap variant")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", default=str(HERE / "results_scaling.json"))
@@ -107,7 +107,7 @@ def main():
             print(json.dumps(rows[-1]), flush=True)
     for r in a.rs:
         scr = scenario_r(r, a.t_final)
-        m = measure(scr.design, scr.y0, a.n_for_r, a.t_final, 2, ["many", "vmap"])
+        m = measure(scr.design, scr.y0, a.n_for_r, a.t_final, 1, ["many", "vmap"])
         for k, v in m.items():
             rows.append({"r": r, "N": a.n_for_r, "kind": k, "sweep": "r", **v})
             print(json.dumps(rows[-1]), flush=True)

@@ -91,7 +91,7 @@ def main():
 
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for name in dict.fromkeys(x["system"] for x in rows):
-        pts = sorted((x["cpu_s_per_scenario"], x["error_m"]) for x in rows if x["system"] == name)
+        pts = [(x["cpu_s_per_scenario"], x["error_m"]) for x in sorted(rows, key=lambda x: -x["tol"]) if x["system"] == name]
         ax.loglog([p[0] * 1e3 for p in pts], [p[1] for p in pts], "o-", label=name)
     ax.set(xlabel="CPU ms per scenario", ylabel="max final position error [m] vs 1e-12",
            title="Design 1 benchmark problem: work-precision")
