@@ -44,7 +44,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .kinematics import rotation
+from . import linalg3
+from .kinematics import rotate
 
 NEVER = jnp.inf
 
@@ -202,9 +203,10 @@ class SurgeLimit(AbstractFault):
 
     def actuate(self, t, tau, eta, nu, plant):
         a = plant.acceleration(eta, nu, tau)[:, 0]
-        Minv11 = jnp.linalg.inv(plant.vessels.M)[:, 0, 0]
+        e1 = jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0]), nu.shape)
+        Minv11 = linalg3.solve(plant.vessels.M, e1)[:, 0]  # (M^-1)_11
         cut = self.weight(t) * (1.0 - self.gate(nu[:, 0])) * jnp.maximum(a, 0.0) / Minv11
-        return tau.at[:, 0].add(-cut)
+        return tau - cut[:, None] * jnp.array([1.0, 0.0, 0.0])
 
     def binds(self, t, tau, eta, nu, plant):
         """Where the hard limit cuts thrust: w >= 1/2, u > u_max - band and accelerating
@@ -348,10 +350,8 @@ class Plant(eqx.Module):
     disturbance: Float[Array, " 3"]
 
     def acceleration(self, eta, nu, tau):
-        return jax.vmap(lambda v, psi, n, tq: v.acceleration(psi, n, tq, self.disturbance))(
-            self.vessels, eta[:, 2], nu, tau
-        )
+        return self.vessels.acceleration(eta[:, 2], nu, tau, self.disturbance)  # stacked vessels, elementwise
 
     def kinematics(self, eta, nu):
         """eta_dot = R(psi) nu (2.9a) for every vessel."""
-        return jnp.einsum("rij,rj->ri", jax.vmap(rotation)(eta[:, 2]), nu)
+        return rotate(eta[:, 2], nu)
