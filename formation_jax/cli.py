@@ -4,6 +4,8 @@
     formation-jax reproduce --out DIR       every thesis case in configs/ + DIR/summary.md
     formation-jax validate CONFIG...        check configs only
     formation-jax stiffness CONFIG          eigenvalues of the closed-loop Jacobian along the run
+    formation-jax sensitivity CONFIG ...    gradients/elasticities of an outcome metric (sensitivity_cli.py)
+    formation-jax tune CONFIG ...           gradient-based tuning over a batch (sensitivity_cli.py)
 
 Exit codes: 0 success, 1 a solve failed, 2 bad input (one sentence, no traceback,
 nothing written).
@@ -132,6 +134,9 @@ def build_parser():
     s.add_argument("--samples", type=int, default=12)
     s.add_argument("--json", help="also write the report as JSON")
     s.set_defaults(fn=cmd_stiffness)
+    from .sensitivity_cli import add_parsers as add_sensitivity_parsers
+
+    add_sensitivity_parsers(sub)
     return p
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from .metrics import solver_stats, summarize
 from .results import to_dataset, write_netcdf
-from .simulate import failure_reason, observations, signals, simulate
+from .simulate import failure_reason, observations, signals
 
 
 class SolveFailed(RuntimeError):
@@ -31,15 +31,19 @@ class RunResult:
 def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
     """Simulate a Scenario; returns the xarray Dataset, the metrics and the raw Trajectory.
 
-    With check=True a failed solve raises SolveFailed naming the reason.
+    With check=True a failed solve raises SolveFailed naming the reason. The outcome
+    metrics (outcomes.NAMES: sync_energy, ...) are accumulated during the same solve.
     """
-    traj = simulate(scenario.design, scenario.y0, scenario.ts, scenario.settings, progress=progress)
+    from .outcomes import simulate_outcomes
+
+    traj, outcome = simulate_outcomes(scenario.design, scenario.y0, scenario.ts, scenario.settings, progress)
     if check and not bool(np.asarray(traj.success)):
         raise SolveFailed(f"{scenario.case}: {failure_reason(traj)}")
     sig = signals(scenario.design, traj)
     ds = to_dataset(scenario, traj, sig)
     m = scenario.module.metrics(scenario, ds)
     m.update(safety_metrics(scenario, traj))
+    m.update(outcome.as_dict())
     m["solver"] = solver_stats(traj, scenario.settings)
     ds.attrs["metrics"] = json.dumps(m)
     return RunResult(ds, m, traj)

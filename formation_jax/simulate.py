@@ -62,11 +62,13 @@ class SolverSettings(eqx.Module):
             return cls(root_finder=rf, root_find_max_steps=self.root_find_max_steps)
         return cls()
 
-    def make_controller(self, jump_ts):
+    def make_controller(self, jump_ts, norm=None):
+        """`norm` of the scaled error (default diffrax.rms_norm over the whole state)."""
         if self.fixed_step is not None:
             return diffrax.ConstantStepSize()
         pid = diffrax.PIDController(
-            rtol=self.rtol, atol=self.atol, pcoeff=self.pcoeff, icoeff=self.icoeff, dtmax=self.dtmax
+            rtol=self.rtol, atol=self.atol, pcoeff=self.pcoeff, icoeff=self.icoeff, dtmax=self.dtmax,
+            norm=optx.rms_norm if norm is None else norm,
         )
         if jump_ts is None or jump_ts.shape[0] == 0:
             return pid
@@ -102,20 +104,23 @@ class RunSummary(eqx.Module):
     summary: Any  # metrics.SafetySummary
 
 
-def _diffeqsolve(design, y0, ts, settings, t0, saveat, progress=False, adjoint=None):
+def _diffeqsolve(design, y0, ts, settings, t0, saveat, progress=False, adjoint=None, vector_field=None, norm=None):
+    """One diffeqsolve of the closed loop; `vector_field` and `norm` (of the step-size
+    controller's scaled error) replace the design's own for an augmented state
+    (outcomes.py: accumulators appended to the state, left out of the error norm)."""
     ts = jnp.asarray(ts, dtype=float)
     t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
     dt0 = settings.fixed_step if settings.fixed_step is not None else settings.dt0
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
     return diffrax.diffeqsolve(
-        diffrax.ODETerm(design.vector_field),
+        diffrax.ODETerm(design.vector_field if vector_field is None else vector_field),
         settings.make_solver(),
         t0,
         ts[-1],
         dt0,
         y0,
         saveat=saveat,
-        stepsize_controller=settings.make_controller(design.jump_times),
+        stepsize_controller=settings.make_controller(design.jump_times, norm),
         max_steps=settings.max_steps,
         throw=False,
         progress_meter=meter,

@@ -5,6 +5,10 @@
 
 with D(nu) = D_L + D_u|u| + D_v|v| + D_r|r| (B.3) and C(nu) computed from the
 mass matrix as in (B.10).
+
+`abs_eps` > 0 replaces |x| in (B.3) by sqrt(x^2 + abs_eps^2), a C-infinity
+damping for gradients through the solve (docs/sensitivity.md, "The gradient
+remedy"); the default 0 is the thesis's model.
 """
 
 from __future__ import annotations
@@ -24,11 +28,17 @@ class Vessel(eqx.Module):
     D_u: jnp.ndarray
     D_v: jnp.ndarray
     D_r: jnp.ndarray
+    abs_eps: float = eqx.field(static=True, default=0.0)  # smooth |x| of (B.3) when > 0
 
     def damping(self, nu):
-        """D(nu) of (B.3)."""
+        """D(nu) of (B.3); with abs_eps > 0 each |x| is sqrt(x^2 + abs_eps^2)."""
         u, v, r = nu[0], nu[1], nu[2]
-        return self.D_L + self.D_u * jnp.abs(u) + self.D_v * jnp.abs(v) + self.D_r * jnp.abs(r)
+        if self.abs_eps > 0:
+            e2 = self.abs_eps**2
+            mag = lambda x: jnp.sqrt(x * x + e2)  # noqa: E731
+        else:
+            mag = jnp.abs
+        return self.D_L + self.D_u * mag(u) + self.D_v * mag(v) + self.D_r * mag(r)
 
     def coriolis(self, nu):
         """C(nu), skew-symmetric (2.8), from the mass matrix (B.10).

@@ -1,24 +1,57 @@
-"""Gain sensitivities by automatic differentiation through the solve.
+"""Gain sensitivities by automatic differentiation through the solve (docs/sensitivity.md).
 
-    J, grads = cost_and_gradient(design, y0, ts, settings, cost, where=lambda d: (d.K_d, d.A))
+    res = sensitivity("configs/design1_case1.toml", "sync_energy", wrt=["gains.K_d", "initial.eta"])
+    res.value, res.gradient["gains.K_d"], res.elasticity, res.mode
 
-`where` selects the gains (any leaves of the design pytree); `cost(design, traj)`
-is a scalar pure-JAX function of the trajectory. Reverse mode (jax.grad with
-diffrax's RecursiveCheckpointAdjoint) suits many gains and one cost; forward
-mode (jax.jacfwd with diffrax.ForwardMode) suits few gains. `log_sensitivity`
-gives dJ/dlog(k) = k dJ/dk, comparable across gains of different units.
+The metric is one of `outcomes.NAMES` (accumulated during the solve); `wrt` are
+config paths (`parameters.REGISTRY`), each gradient has the shape of its config
+field. Modes: "forward" (jax.jacfwd with diffrax.ForwardMode: one tangent per
+scalar parameter, cheapest for few), "reverse" (jax.grad with diffrax's
+RecursiveCheckpointAdjoint: one adjoint sweep whatever the number of parameters),
+"auto" = forward when the parameters have at most FORWARD_MAX_SCALARS scalars.
+
+With n > 0 the metric and its gradient are evaluated over n scenarios whose
+initial states are perturbed (experiments.montecarlo.perturb_initial_states),
+through `map_scenarios` (vmap), and the result carries the distribution of
+every gradient entry across them (mean, std, quantiles); `value` and
+`gradient` are then the batch means (the expected metric and its gradient).
+
+The gradient remedy (docs/sensitivity.md): the damping |u|, |v|, |r| of (B.3)
+is replaced by sqrt(x^2 + eps^2), eps = ABS_EPS, in the plant and in the
+controllers' models alike, for the value and the gradient (they are of the
+same function, which finite differences of `metric_value` reproduce).
+
+`tune` minimizes the mean metric over a training batch with optax (Adam) in
+the parameters' unconstrained coordinates (parameters.to_free), and reports it
+on a separate held-out batch before and after.
+
+The lower-level `cost_and_gradient` (any cost of a saved trajectory, any leaves
+of the design) is kept for Python use.
 """
 
 from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
 
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from .. import outcomes as O
+from ..config import ConfigError
+from ..parameters import Parameter, apply, from_free, resolve, to_free
 from ..simulate import SolverSettings, solve
 
+ABS_EPS = 1e-4  # m/s and rad/s: the smooth |x| of the damping (B.3) on the gradient path
+FORWARD_MAX_SCALARS = 4  # "auto": forward mode up to this many scalar parameters (docs/sensitivity.md)
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+MODES = ("auto", "forward", "reverse")
 
+
+# ------------------------------------------------------------------ low level (kept)
 def integrated_error(name: str):
     """Cost: trapezoidal integral over the saved times of |signal|^2 (e.g. "z", "q")."""
 
@@ -49,3 +82,433 @@ def cost_and_gradient(design, y0, ts, settings: SolverSettings, cost, where, mod
 def log_sensitivity(params, grads):
     """dJ/dlog(k) = k * dJ/dk, leaf by leaf."""
     return jax.tree_util.tree_map(lambda k, g: k * g, params, grads)
+
+
+# ------------------------------------------------------------------ problem set-up
+@dataclass
+class Problem:
+    """A metric as a function of config-path parameters on one scenario (smoothed damping)."""
+
+    scenario: object
+    metric: str
+    params: dict  # path -> Parameter
+    ts: np.ndarray
+    settings: SolverSettings
+    eps: float
+    base: object = None  # the design with the smooth damping
+
+    @property
+    def n_scalars(self):
+        return sum(p.size for p in self.params.values())
+
+    def values(self):
+        return {k: jnp.asarray(p.value, float) for k, p in self.params.items()}
+
+
+def _load(config):
+    from ..cases import Scenario, load_scenario
+
+    return config if isinstance(config, Scenario) else load_scenario(config)
+
+
+def problem(config, metric, wrt, t_final=None, settings=None, eps=ABS_EPS) -> Problem:
+    """Validate the metric and the paths (ConfigError naming what is valid) and set up."""
+    sc = _load(config)
+    if metric not in O.NAMES:
+        raise ConfigError(f"--metric {metric!r} is not an outcome metric; valid metrics are: {', '.join(O.NAMES)}")
+    if not wrt:
+        raise ConfigError("--wrt needs at least one config path, e.g. gains.K_d")
+    if len(set(wrt)) != len(wrt):
+        raise ConfigError(f"--wrt {' '.join(wrt)} names a path twice; give each path once")
+    params = {p: resolve(sc, p) for p in wrt}
+    ts = np.asarray(sc.ts, float)
+    if t_final is not None:
+        if not ts[0] < t_final:
+            raise ConfigError(f"t_final = {t_final} must be after the start time {ts[0]:g}")
+        dt = ts[1] - ts[0] if ts.size > 1 else 1.0
+        ts = np.linspace(ts[0], t_final, int(round((t_final - ts[0]) / dt)) + 1)
+    st = sc.settings if settings is None else settings
+    base = O.smooth_damping(sc.design, eps) if eps > 0 else sc.design
+    return Problem(sc, metric, params, ts, st, eps, base)
+
+
+def _metric_fn(pb: Problem, adjoint):
+    """(values, y0 offset) -> (metric, Outcomes). Pure."""
+
+    def J(values, offset):
+        d, y0 = apply(pb.scenario, values, pb.params, design=pb.base)
+        if offset is not None:
+            y0 = jax.tree_util.tree_map(lambda a, b: a + b, y0, offset)
+        out = O.solve_outcomes(d, y0, jnp.asarray(pb.ts), pb.settings, adjoint=adjoint)
+        return getattr(out, pb.metric), out
+
+    return J
+
+
+def choose_mode(mode, n_scalars):
+    if mode not in MODES:
+        raise ConfigError(f"--mode {mode!r} is not valid; expected one of {', '.join(MODES)}")
+    if mode == "auto":
+        return "forward" if n_scalars <= FORWARD_MAX_SCALARS else "reverse"
+    return mode
+
+
+def value_and_gradient(pb: Problem, mode: str):
+    """(values, offset) -> (metric, gradient dict, Outcomes) in the chosen mode; jit-able."""
+    if mode == "forward":
+        J = _metric_fn(pb, diffrax.ForwardMode())
+
+        def f(values, offset):
+            grad, (val, out) = jax.jacfwd(lambda v: (J(v, offset)[0], J(v, offset)), has_aux=True)(values)
+            return val, grad, out
+
+        return f
+    J = _metric_fn(pb, diffrax.RecursiveCheckpointAdjoint())
+
+    def r(values, offset):
+        (val, out), grad = jax.value_and_grad(J, has_aux=True)(values, offset)
+        return val, grad, out
+
+    return r
+
+
+def metric_value(pb: Problem):
+    """(values, offset) -> metric, the same function the gradients differentiate (for finite differences)."""
+    J = _metric_fn(pb, None)
+    return eqx.filter_jit(lambda values, offset=None: J(values, offset)[0])
+
+
+def map_scenarios(fn, offsets):
+    """fn(offset) over a batch of initial-state offsets (leading axis N): one vmapped call.
+    The one place a batch is formed here, so that a batched engine (experiments.montecarlo,
+    chunks, devices) can take it over."""
+    return jax.vmap(fn)(offsets)
+
+
+def initial_offsets(scenario, n, seed, sigma_position=10.0, sigma_heading=0.2):
+    """Offsets y0_i - y0 of n scenarios with perturbed positions and headings."""
+    from .montecarlo import perturb_initial_states
+
+    y0 = scenario.y0
+    ys = perturb_initial_states(y0, n, jax.random.PRNGKey(seed), sigma_position, sigma_heading)
+    return {k: ys[k] - jnp.asarray(y0[k])[None] for k in y0}
+
+
+# ------------------------------------------------------------------ result
+@dataclass
+class SensitivityResult:
+    metric: str
+    value: float
+    gradient: dict  # path -> np.ndarray (config shape); batch mean with n
+    elasticity: dict  # path -> np.ndarray: d ln metric / d ln parameter = x dJ/dx / J
+    mode: str
+    params: dict  # path -> config value
+    n: int = 0
+    values: np.ndarray | None = None  # (n,) metric per scenario
+    distribution: dict = field(default_factory=dict)  # path -> {"mean", "std", "q05", ...}
+    differentiable: bool = True
+    warnings: list = field(default_factory=list)
+    wall_time_s: float = float("nan")
+    eps: float = ABS_EPS
+
+    def to_json(self) -> dict:
+        out = {
+            "metric": self.metric,
+            "value": self.value,
+            "gradient": {k: _listify(v) for k, v in self.gradient.items()},
+            "elasticity": {k: _listify(v) for k, v in self.elasticity.items()},
+            "mode": self.mode,
+            "parameters": {k: _listify(v) for k, v in self.params.items()},
+            "differentiable": self.differentiable,
+            "warnings": list(self.warnings),
+            "abs_eps": self.eps,
+            "n": self.n,
+            "wall_time_s": self.wall_time_s,
+        }
+        if self.n:
+            out["values"] = _listify(self.values)
+            out["distribution"] = {k: {s: _listify(a) for s, a in d.items()} for k, d in self.distribution.items()}
+        return out
+
+    def rows(self):
+        """(path, index, value, gradient, elasticity[, mean, std, q05, q50, q95]) per scalar entry."""
+        out = []
+        for path, g in self.gradient.items():
+            x = np.asarray(self.params[path])
+            for idx in np.ndindex(*g.shape) if g.ndim else [()]:
+                row = {
+                    "path": path,
+                    "index": "" if idx == () else "[" + "][".join(map(str, idx)) + "]",
+                    "value": float(x[idx]),
+                    "gradient": float(g[idx]),
+                    "elasticity": float(self.elasticity[path][idx]),
+                }
+                if self.n:
+                    d = self.distribution[path]
+                    row.update({s: float(np.asarray(d[s])[idx]) for s in ("std", "q05", "q50", "q95")})
+                out.append(row)
+        return out
+
+
+def _listify(v):
+    a = np.asarray(v)
+    return a.tolist() if a.ndim else float(a)
+
+
+def _warnings(pb: Problem, hard_limit_any: bool):
+    w = []
+    if hard_limit_any:
+        kinds = [f"faults[{k}]" for k, f in enumerate(pb.base.faults.items) if f.is_limit and not f.smooth]
+        w.append(
+            f"{pb.metric} is not differentiable here: the hard limit {', '.join(kinds)} binds during the run, so the "
+            "gradient ignores the switch; set smooth = true (and a sharpness) in that [[faults]] table"
+        )
+    for path, p in pb.params.items():
+        if p.note and path.rsplit(".", 1)[-1] in ("start", "end", "sharpness"):
+            w.append(f"d {pb.metric} / d {path}: {p.note}; the fault's switch time enters only through the smooth variant "
+                     "(set smooth = true in that [[faults]] table)")
+    if pb.metric == "peak_formation_error_smooth":
+        first = [f for f in pb.base.faults.items if not f.smooth]
+        if first:
+            w.append("peak_formation_error_smooth: the window after the first fault is a hard step (a hard fault); "
+                     "its start time is not differentiable")
+    return w
+
+
+def sensitivity(config, metric, wrt, mode="auto", n=0, seed=0, t_final=None, settings=None, eps=ABS_EPS):
+    """SensitivityResult of `metric` with respect to the config paths `wrt` (module docstring)."""
+    pb = problem(config, metric, wrt, t_final, settings, eps)
+    mode = choose_mode(mode, pb.n_scalars)
+    vg = value_and_gradient(pb, mode)
+    values = pb.values()
+    start = time.perf_counter()
+    if n and n > 0:
+        offsets = initial_offsets(pb.scenario, int(n), seed)
+        run = eqx.filter_jit(lambda v, offs: map_scenarios(lambda o: vg(v, o), offs))
+        val, grad, out = run(values, offsets)
+    else:
+        val, grad, out = eqx.filter_jit(vg)(values, None)
+    jax.block_until_ready(val)
+    wall = time.perf_counter() - start
+    val = np.asarray(val)
+    grad = {k: np.asarray(g) for k, g in grad.items()}
+    ok = np.asarray(out.success)
+    if not np.all(ok):
+        bad = int(np.sum(~ok)) if ok.ndim else 1
+        raise SolveFailedError(
+            f"{bad} of {max(int(n or 0), 1)} solve(s) failed (max_steps or a non-finite state); "
+            "raise simulation.max_steps or loosen the tolerances"
+        )
+    warns = _warnings(pb, bool(np.any(np.asarray(out.hard_limit_active))))
+    res = SensitivityResult(metric, 0.0, {}, {}, mode, {k: p.value for k, p in pb.params.items()},
+                            wall_time_s=wall, eps=eps, warnings=warns, differentiable=not warns)
+    if n and n > 0:
+        res.n = int(n)
+        res.values = val
+        res.value = float(np.mean(val))
+        res.gradient = {k: g.mean(axis=0) for k, g in grad.items()}
+        res.distribution = {k: _distribution(g) for k, g in grad.items()}
+    else:
+        res.value = float(val)
+        res.gradient = grad
+    res.elasticity = {k: _elasticity(pb.params[k].value, g, res.value) for k, g in res.gradient.items()}
+    return res
+
+
+class SolveFailedError(RuntimeError):
+    """A solve of the sensitivity or tuning batch failed."""
+
+
+def _distribution(g):
+    out = {"mean": g.mean(axis=0), "std": g.std(axis=0, ddof=1) if g.shape[0] > 1 else np.zeros(g.shape[1:])}
+    for q in QUANTILES:
+        out[f"q{int(round(q * 100)):02d}"] = np.quantile(g, q, axis=0)
+    return out
+
+
+def _elasticity(x, g, J):
+    """d ln J / d ln x = x dJ/dx / J, entry by entry (0 where x = 0)."""
+    return np.asarray(x, float) * np.asarray(g) / J if J != 0 else np.full(np.shape(g), np.nan)
+
+
+# ------------------------------------------------------------------ tuning
+@dataclass
+class TuneResult:
+    metric: str
+    initial: dict  # path -> config value
+    tuned: dict  # path -> config value
+    train_before: float
+    train_after: float
+    heldout_before: float
+    heldout_after: float
+    history: list  # training mean metric per step
+    mode: str
+    n_train: int
+    n_heldout: int
+    steps: int
+    learning_rate: float
+    wall_time_s: float
+
+    def to_json(self):
+        return {
+            "metric": self.metric,
+            "initial": {k: _listify(v) for k, v in self.initial.items()},
+            "tuned": {k: _listify(v) for k, v in self.tuned.items()},
+            "train_before": self.train_before,
+            "train_after": self.train_after,
+            "heldout_before": self.heldout_before,
+            "heldout_after": self.heldout_after,
+            "heldout_change_relative": (self.heldout_after - self.heldout_before) / self.heldout_before,
+            "history": self.history,
+            "mode": self.mode,
+            "n_train": self.n_train,
+            "n_heldout": self.n_heldout,
+            "steps": self.steps,
+            "learning_rate": self.learning_rate,
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def tune(config, metric, wrt, n=4, n_heldout=None, steps=20, learning_rate=0.05, mode="auto", seed=0,
+         t_final=None, settings=None, eps=ABS_EPS, log=None) -> TuneResult:
+    """Minimize the mean metric over a training batch of n scenarios (seed) by Adam on the
+    unconstrained coordinates (parameters.to_free); evaluate the held-out batch (seed + 1,
+    n_heldout scenarios, default n) before and after. Keeps the best training iterate."""
+    import optax
+
+    pb = problem(config, metric, wrt, t_final, settings, eps)
+    if steps < 1:
+        raise ConfigError(f"--steps = {steps} must be at least 1")
+    if n < 1:
+        raise ConfigError(f"--n = {n} must be at least 1 for tuning (the training batch)")
+    n_heldout = n if n_heldout is None else n_heldout
+    mode = choose_mode(mode, pb.n_scalars)
+    shapes = {k: p.shape for k, p in pb.params.items()}
+    kinds = {k: p.kind for k, p in pb.params.items()}
+    theta0 = {k: jnp.asarray(to_free(p.kind, p.value, k)) for k, p in pb.params.items()}
+
+    def to_values(theta):
+        return {k: from_free(kinds[k], theta[k], shapes[k]) for k in theta}
+
+    train = initial_offsets(pb.scenario, n, seed)
+    held = initial_offsets(pb.scenario, n_heldout, seed + 1)
+    vg = value_and_gradient(pb, mode)
+    J = _metric_fn(pb, None)
+
+    Jr = _metric_fn(pb, diffrax.RecursiveCheckpointAdjoint())
+
+    @eqx.filter_jit
+    def batch_loss_grad(theta, offs):
+        """(mean metric, its gradient in the free coordinates, success per scenario)."""
+        if mode == "forward":
+            vals, pull = jax.vjp(to_values, theta)
+            v, g, out = map_scenarios(lambda o: vg(vals, o), offs)
+            gm = jax.tree_util.tree_map(lambda a: jnp.mean(a, axis=0), g)
+            return jnp.mean(v), pull(gm)[0], out.success  # chain rule: J_values^T mean(dJ/dvalues)
+
+        def loss(th):
+            vals = to_values(th)
+            v, out = map_scenarios(lambda o: Jr(vals, o), offs)
+            return jnp.mean(v), out.success
+
+        (v, ok), g = jax.value_and_grad(loss, has_aux=True)(theta)
+        return v, g, ok
+
+    @eqx.filter_jit
+    def batch_value(theta, offs):
+        vals = to_values(theta)
+        v, out = map_scenarios(lambda o: J(vals, o), offs)
+        return jnp.mean(v), out.success
+
+    start = time.perf_counter()
+    held_before, ok_h = batch_value(theta0, held)
+    opt = optax.adam(learning_rate)
+    state = opt.init(theta0)
+    theta, best, best_theta, history = theta0, np.inf, theta0, []
+    for k in range(steps):
+        v, g, ok = batch_loss_grad(theta, train)
+        v = float(v)
+        if not bool(np.all(np.asarray(ok))) or not np.isfinite(v):
+            if log:
+                log(f"step {k}: a training solve failed; stopping at the best iterate so far")
+            break
+        history.append(v)
+        if v < best:
+            best, best_theta = v, theta
+        if log:
+            log(f"step {k:3d}: mean {metric} over the training batch = {v:.6g}")
+        updates, state = opt.update(g, state, theta)
+        theta = optax.apply_updates(theta, updates)
+    # the last update has not been evaluated on the training batch: do so before choosing the best
+    v_last, ok = batch_value(theta, train)
+    if bool(np.all(np.asarray(ok))) and float(v_last) < best:
+        best, best_theta = float(v_last), theta
+        history.append(float(v_last))
+    held_after, ok_a = batch_value(best_theta, held)
+    if not (bool(np.all(np.asarray(ok_h))) and bool(np.all(np.asarray(ok_a)))):
+        raise SolveFailedError("a held-out solve failed; raise simulation.max_steps or loosen the tolerances")
+    wall = time.perf_counter() - start
+    tuned = {k: np.asarray(v) for k, v in to_values(best_theta).items()}
+    return TuneResult(
+        metric=metric,
+        initial={k: p.value for k, p in pb.params.items()},
+        tuned=tuned,
+        train_before=history[0] if history else float("nan"),
+        train_after=best,
+        heldout_before=float(held_before),
+        heldout_after=float(held_after),
+        history=history,
+        mode=mode,
+        n_train=n,
+        n_heldout=n_heldout,
+        steps=steps,
+        learning_rate=learning_rate,
+        wall_time_s=wall,
+    )
+
+
+def tuned_config(scenario, tuned: dict) -> dict:
+    """The scenario's config (parsed TOML) with the tuned values written at their paths;
+    where A (A1) is tuned and the config gives P (P1), P is re-solved from the Lyapunov
+    equation with the config's Q, so the written config passes `validate`."""
+    import tomllib
+
+    from ..config import _array
+    from ..parameters import _diag_or_full, _matrix, _raw, lyapunov_solve
+
+    cfg = tomllib.loads(scenario.config_text)
+    for path, v in tuned.items():
+        _set(cfg, path, np.asarray(v).tolist())
+    d = scenario.design.guidance if scenario.design_name == "design2" else scenario.design
+    for A_key, P_key in (("A", "P"), ("A1", "P1")):
+        if f"gains.{A_key}" in tuned and _raw(cfg, f"gains.{P_key}") is not None:
+            A0, P0 = np.asarray(getattr(d, A_key)), np.asarray(getattr(d, P_key))
+            Q0 = -(P0 @ A0 + np.swapaxes(A0, -1, -2) @ P0)
+            v = jnp.asarray(tuned[f"gains.{A_key}"])
+            A = _diag_or_full(v, A0.shape[0]) if A0.ndim == 3 else _matrix(v)
+            P = np.asarray(lyapunov_solve(A, jnp.asarray(Q0)))
+            _set(cfg, f"gains.{P_key}", _as_written(P, np.shape(_array(_raw(cfg, f"gains.{P_key}"), P_key))))
+    return cfg
+
+
+def _as_written(P, shape):
+    """A solved P (3, 3) or (r, 3, 3) in the form the config wrote it: a diagonal where it
+    was one and P is diagonal, one matrix for all vessels where they are equal."""
+    if P.ndim == 3 and np.all(P == P[:1]) and len(shape) < 3:
+        P = P[0]
+    diagonal = np.all(P == (np.diag(np.diag(P)) if P.ndim == 2 else np.einsum("rii->ri", P)[..., None] * np.eye(3)))
+    if diagonal and len(shape) == 1 and P.ndim == 2:
+        return np.diag(P).tolist()
+    if diagonal and len(shape) == 2 and P.ndim == 3:
+        return np.einsum("rii->ri", P).tolist()
+    return P.tolist()
+
+
+def _set(cfg, path, value):
+    import re
+
+    parts = re.findall(r"[^.\[\]]+|\[\d+\]", path)
+    node = cfg
+    for part in parts[:-1]:
+        node = node[int(part[1:-1])] if part.startswith("[") else node.setdefault(part, {})
+    node[parts[-1]] = value

@@ -1,0 +1,239 @@
+"""Differentiable outcome metrics, accumulated during the solve (docs/sensitivity.md).
+
+    traj, out = simulate_outcomes(design, y0, ts, settings)      # run: trajectory + outcomes, one solve
+    out = solve_outcomes(design, y0, ts, settings, adjoint)      # gradients: no trajectory kept
+
+The integrals are extra ODE states appended to the closed loop's state
+(Y = {"x": y, "acc": (3,)}), integrated by the same Runge-Kutta steps as the
+vessels, and left out of the step-size controller's error norm: the steps, and
+so the trajectory, are the same as without them, and the integrals are exact
+quadratures of the solver's order on those steps (not trapezoids over the
+output times). The peaks are reductions over the output times, through
+diffrax's SaveAt(fn=...), and the terminal errors are evaluated at t1. Nothing
+of the trajectory is stored for a gradient.
+
+    sync_energy                  int_0^T z^T L1 z dt  (z of (3.12), all links stacked; Design 2: the
+                                 virtual vessels' z, its L1; Design 3: z_1^T L z_1 (3.148))
+    path_energy                  int_0^T q^T P q dt  (q of (3.15); Design 2 the guidance's q, P;
+                                 Design 3: int e^2 + s^2 dt of (3.125))
+    control_energy               int_0^T sum_i |tau_i|^2 dt of the applied forces
+    terminal_sync_error          z(T)^T L1 z(T)  (Design 3: z_1(T)^T L z_1(T))
+    terminal_path_error          q(T)^T P q(T)   (Design 3: e(T)^2 + s(T)^2)
+    peak_formation_error_smooth  the power mean M_p of |z|_L1 = sqrt(z^T L1 z) over the output times
+                                 weighted by the window w(t) after the first fault:
+                                 (sum_j w_j |z_j|^p / sum_j w_j)^(1/p), p = PEAK_POWER; it never
+                                 exceeds the max over the window and tends to it as p grows
+    min_distance_smooth          the power mean with exponent -p of all pairwise distances over all
+                                 output times: never below the true minimum, tends to it as p grows
+
+Where they are differentiable: everywhere the closed loop is, except
+- Algorithm 1 (angle wrapping of heading errors into [-pi, pi]): a heading error that
+  crosses +-pi during the run makes z (and q) jump; the metrics are not differentiable
+  in a parameter that moves that crossing;
+- |u|, |v|, |r| of the damping (B.3): a kink at zero speed; use `smooth_damping`
+  (the sensitivity commands do, docs/sensitivity.md);
+- hard fault switches: the window edges of a fault with smooth = false and a binding
+  hard surge/force limit. `Outcomes.hard_limit_active` tells whether a hard limit bound
+  at an output time; the smooth variants (smooth = true) are C-infinity;
+- the window w(t) of peak_formation_error_smooth: a logistic in t - t_fault of the
+  fault's sharpness when the first fault is smooth, a step when it is hard.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+
+from . import closed_loop
+from .vessel import Vessel
+
+PEAK_POWER = 50.0
+NAMES = (
+    "sync_energy",
+    "path_energy",
+    "control_energy",
+    "terminal_sync_error",
+    "terminal_path_error",
+    "peak_formation_error_smooth",
+    "min_distance_smooth",
+)
+
+
+class Outcomes(eqx.Module):
+    """The outcome metrics of one solve (module docstring), its status and the flag
+    that a hard (non-smooth) surge or force limit bound at an output time."""
+
+    sync_energy: jnp.ndarray
+    path_energy: jnp.ndarray
+    control_energy: jnp.ndarray
+    terminal_sync_error: jnp.ndarray
+    terminal_path_error: jnp.ndarray
+    peak_formation_error_smooth: jnp.ndarray
+    min_distance_smooth: jnp.ndarray
+    hard_limit_active: jnp.ndarray
+    success: jnp.ndarray
+    num_steps: jnp.ndarray
+
+    def as_dict(self) -> dict:
+        import numpy as np
+
+        return {k: float(np.asarray(getattr(self, k))) for k in NAMES}
+
+
+def quadratic_errors(design, signals):
+    """(sync, path) weighted squared errors of one design at one time (module docstring)."""
+    if design.name == "design3":
+        z1 = signals["z1"].reshape(-1)
+        return z1 @ design.L @ z1, signals["cross_track"] ** 2 + signals["along_track"] ** 2
+    g = design.guidance if design.name == "design2" else design
+    z = signals["z"].reshape(-1)
+    q = signals["q"]
+    return z @ g.L1 @ z, q @ g.P @ q
+
+
+def _hard_limit(design):
+    """True if the fault chain has a hard (non-smooth) surge or force limit (static)."""
+    return any(f.is_limit and not f.smooth for f in design.faults.items)
+
+
+def after_first_fault(faults, t):
+    """w(t) in [0, 1]: 0 before the first fault that touches anything, 1 after; a logistic
+    step of the fault's sharpness for a smooth fault, a step for a hard one; 1 always
+    when there is no fault."""
+    steps = []
+    for f in faults.items:
+        active = jnp.any(f.mask > 0)
+        h = jax.nn.sigmoid(f.sharpness * (t - f.start)) if f.smooth else (t >= f.start).astype(float)
+        steps.append(jnp.where(active, h, 0.0))
+    if not steps:
+        return jnp.ones_like(t)
+    any_active = jnp.any(jnp.stack([jnp.any(f.mask > 0) for f in faults.items]))
+    return jnp.where(any_active, jnp.max(jnp.stack(steps), axis=0), 1.0)
+
+
+def power_mean(x, w, p):
+    """(sum w x^p / sum w)^(1/p) of positive x, in log space (no overflow for any p)."""
+    lw = jnp.log(jnp.maximum(w, 1e-300))
+    return jnp.exp((jax.nn.logsumexp(p * jnp.log(x) + lw) - jax.nn.logsumexp(lw)) / p)
+
+
+def _pair_distances(eta):
+    p = eta[:, :2]
+    iu, ju = jnp.triu_indices(p.shape[0], 1)
+    return jnp.sqrt(jnp.sum((p[iu] - p[ju]) ** 2, axis=-1))
+
+
+def _sample(design, t, x):
+    """What is kept at an output time: (|z|_L1^2, pairwise distances, at_limit)."""
+    control, _, _, limit = closed_loop.step(design, t, x)
+    sync, _ = quadratic_errors(design, control.signals)
+    return sync, _pair_distances(x["eta"]), jnp.max(limit)
+
+
+def augmented_field(design):
+    """The closed loop with the three integrands appended: d/dt acc = (z^T L1 z, q^T P q, |tau|^2)."""
+
+    def field(t, Y, args=None):
+        control, tau, derivative, _ = closed_loop.step(design, t, Y["x"])
+        sync, path = quadratic_errors(design, control.signals)
+        return {"x": derivative, "acc": jnp.stack([sync, path, jnp.sum(tau**2)])}
+
+    return field
+
+
+def state_norm(err):
+    """The step-size controller's norm over the closed loop's own state only."""
+    return optx.rms_norm(err["x"])
+
+
+def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False):
+    from .simulate import _diffeqsolve
+
+    ts = jnp.asarray(ts, dtype=float)
+    Y0 = {"x": y0, "acc": jnp.zeros(3, dtype=ts.dtype)}
+
+    def at_ts(t, Y, args):
+        s = _sample(design, t, Y["x"])
+        return (s, Y["x"]) if keep_trajectory else (s, None)
+
+    def at_end(t, Y, args):
+        control, _, _, _ = closed_loop.step(design, t, Y["x"])
+        return Y["acc"], quadratic_errors(design, control.signals), Y["x"]
+
+    saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=at_ts), diffrax.SubSaveAt(t1=True, fn=at_end)])
+    sol = _diffeqsolve(design, Y0, ts, settings, None, saveat, progress=progress, adjoint=adjoint,
+                       vector_field=augmented_field(design), norm=state_norm)
+    ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
+    acc, sync_T, path_T = acc[-1], sync_T[-1], path_T[-1]
+    w = after_first_fault(design.faults, ts)
+    tiny = jnp.finfo(ts.dtype).tiny
+    peak = jnp.sqrt(power_mean(sync_t + tiny, w, PEAK_POWER / 2.0))  # (mean w (|z|^2)^(p/2))^(1/p)
+    dmin = power_mean(dist_t.reshape(-1), jnp.ones(dist_t.size), -PEAK_POWER) if dist_t.shape[-1] else jnp.inf
+    from .simulate import _all_finite
+
+    ok = (sol.result == diffrax.RESULTS.successful) & _all_finite(acc) & _all_finite(sync_t)
+    hard = jnp.asarray(_hard_limit(design)) & (jnp.max(limit_t) > 0)
+    out = Outcomes(
+        sync_energy=acc[0],
+        path_energy=acc[1],
+        control_energy=acc[2],
+        terminal_sync_error=sync_T,
+        terminal_path_error=path_T,
+        peak_formation_error_smooth=peak,
+        min_distance_smooth=dmin,
+        hard_limit_active=hard,
+        success=ok,
+        num_steps=sol.stats["num_steps"],
+    )
+    return out, xs, sol
+
+
+def solve_outcomes(design, y0, ts, settings, adjoint=None) -> Outcomes:
+    """The Outcomes of one solve, nothing of the trajectory kept. Pure: jit, vmap, grad,
+    jacfwd (with adjoint=diffrax.ForwardMode()) pass through it."""
+    return _solve(design, y0, ts, settings, adjoint, False)[0]
+
+
+def simulate_outcomes(design, y0, ts, settings, progress: bool = False):
+    """(simulate.Trajectory, Outcomes) from one jit-compiled solve, wall time measured
+    around it: the trajectory is the one `simulate.simulate` gives (the accumulators do
+    not enter the step-size control)."""
+    import time
+
+    start = time.perf_counter()
+    traj, out = _simulate_jit(design, y0, ts, settings, progress)
+    jax.block_until_ready(traj.ys)
+    return eqx.tree_at(lambda tr: tr.wall_time, traj, time.perf_counter() - start), out
+
+
+@eqx.filter_jit
+def _simulate_jit(design, y0, ts, settings, progress):
+    from .simulate import Trajectory, _all_finite
+
+    out, xs, sol = _solve(design, y0, ts, settings, None, True, progress)
+    ts = jnp.asarray(ts, dtype=float)
+    traj = Trajectory(
+        ts=ts,
+        ys=xs,
+        num_steps=sol.stats["num_steps"],
+        num_accepted_steps=sol.stats["num_accepted_steps"],
+        num_rejected_steps=sol.stats["num_rejected_steps"],
+        result_code=jnp.asarray(sol.result._value),
+        success=(sol.result == diffrax.RESULTS.successful) & _all_finite(xs),
+        result=sol.result,
+    )
+    return traj, out
+
+
+def smooth_damping(tree, eps):
+    """Every Vessel in `tree` (a design) with the smooth |x| = sqrt(x^2 + eps^2) in (B.3)."""
+    return jax.tree_util.tree_map(
+        lambda v: dataclasses.replace(v, abs_eps=float(eps)) if isinstance(v, Vessel) else v,
+        tree,
+        is_leaf=lambda v: isinstance(v, Vessel),
+    )

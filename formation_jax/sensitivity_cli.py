@@ -1,0 +1,184 @@
+"""The `sensitivity` and `tune` commands (imported by cli.py; docs/sensitivity.md).
+
+    formation-jax sensitivity CONFIG --metric NAME --wrt PATH [PATH ...] [--n N] --out DIR
+        -> DIR/sensitivity.json, DIR/sensitivity.csv, DIR/tornado.png; prints the table
+    formation-jax tune CONFIG --metric NAME --wrt PATH [PATH ...] [--n N] --out DIR
+        -> DIR/tuned.toml (passes `validate`), DIR/tune.json; prints held-out before/after
+
+Every output folder is written atomically (a temporary folder renamed at the end):
+a bad input or a failed solve leaves nothing on disk.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+EXIT_OK, EXIT_FAILED = 0, 1
+
+
+def _common(p):
+    from .outcomes import NAMES
+
+    p.add_argument("config")
+    p.add_argument("--metric", required=True, help=f"one of {', '.join(NAMES)}")
+    p.add_argument("--wrt", nargs="+", required=True, metavar="PATH", help="config paths, e.g. gains.K_d faults[0].start")
+    p.add_argument("--n", type=int, default=0, help="scenarios with perturbed initial states (default 0: the config's)")
+    p.add_argument("--mode", default="auto", help="auto (default), forward or reverse")
+    p.add_argument("--seed", type=int, default=0, help="seed of the perturbed scenarios")
+    p.add_argument("--t-final", type=float, default=None, help="shorter horizon than the config's t_final [s]")
+    p.add_argument("--out", required=True, help="output folder (replaced atomically)")
+
+
+def add_parsers(sub):
+    s = sub.add_parser("sensitivity", help="gradient and elasticities of an outcome metric w.r.t. config paths")
+    _common(s)
+    s.set_defaults(fn=cmd_sensitivity)
+    t = sub.add_parser("tune", help="minimize an outcome metric over a batch of scenarios by gradient descent")
+    _common(t)
+    t.set_defaults(n=4)
+    t.add_argument("--n-heldout", type=int, default=None, help="held-out scenarios (default: --n)")
+    t.add_argument("--steps", type=int, default=20, help="Adam steps (default 20)")
+    t.add_argument("--lr", type=float, default=0.05, help="Adam learning rate in the free coordinates (default 0.05)")
+    t.set_defaults(fn=cmd_tune)
+
+
+def _atomic(outdir, write):
+    outdir = Path(outdir)
+    parent = outdir.parent if str(outdir.parent) else Path(".")
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=parent))
+    try:
+        write(tmp)
+        if outdir.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old-", dir=parent))
+            os.rename(outdir, old / "x")
+            os.rename(tmp, outdir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, outdir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _check_n(n):
+    from .config import ConfigError
+
+    if n < 0:
+        raise ConfigError(f"--n = {n} must be >= 0 (0: the config's own scenario)")
+
+
+def format_table(res) -> str:
+    rows = res.rows()
+    head = f"{'parameter':<28} {'value':>12} {'d metric/d p':>14} {'elasticity':>11}"
+    if res.n:
+        head += f" {'std':>11} {'q05':>11} {'q95':>11}"
+    lines = [f"{res.metric} = {res.value:.6g}" + (f" (mean over {res.n} scenarios)" if res.n else "") + f", {res.mode} mode", head]
+    for r in sorted(rows, key=lambda r: -abs(r["elasticity"]) if r["elasticity"] == r["elasticity"] else 0):
+        line = f"{r['path'] + r['index']:<28} {r['value']:>12.5g} {r['gradient']:>14.5g} {r['elasticity']:>11.4g}"
+        if res.n:
+            line += f" {r['std']:>11.4g} {r['q05']:>11.4g} {r['q95']:>11.4g}"
+        lines.append(line)
+    for w in res.warnings:
+        lines.append(f"warning: {w}")
+    return "\n".join(lines)
+
+
+def tornado(res, path):
+    """Horizontal bars of the elasticities d ln metric / d ln p, largest |.| on top;
+    with a batch, whiskers span the 5-95 % quantiles across the scenarios."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    rows = [r for r in res.rows() if r["value"] != 0]
+    rows.sort(key=lambda r: abs(r["elasticity"]))
+    labels = [r["path"] + r["index"] for r in rows]
+    e = np.array([r["elasticity"] for r in rows])
+    fig, ax = plt.subplots(figsize=(7, 0.4 * len(rows) + 1.5))
+    ax.barh(labels, e, color=np.where(e >= 0, "tab:red", "tab:blue"))
+    if res.n:
+        lo = np.array([r["q05"] * r["value"] / res.value for r in rows])
+        hi = np.array([r["q95"] * r["value"] / res.value for r in rows])
+        lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+        ax.errorbar(e, labels, xerr=[np.maximum(e - lo, 0), np.maximum(hi - e, 0)], fmt="none", ecolor="k", lw=0.8)
+    ax.axvline(0, color="k", lw=0.6)
+    ax.set_xlabel(f"elasticity d ln {res.metric} / d ln p")
+    ax.set_title(f"{res.metric} = {res.value:.4g} ({res.mode} mode" + (f", {res.n} scenarios)" if res.n else ")"), fontsize=10)
+    ax.grid(True, axis="x", lw=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def cmd_sensitivity(args):
+    from .experiments.sensitivity import SolveFailedError, sensitivity
+
+    _check_n(args.n)
+    try:
+        res = sensitivity(args.config, args.metric, args.wrt, mode=args.mode, n=args.n, seed=args.seed, t_final=args.t_final)
+    except SolveFailedError as e:
+        print(f"formation-jax: error: {e}")
+        return EXIT_FAILED
+    print(format_table(res))
+
+    def write(tmp):
+        (tmp / "sensitivity.json").write_text(json.dumps(res.to_json(), indent=2) + "\n")
+        rows = res.rows()
+        with open(tmp / "sensitivity.csv", "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        tornado(res, tmp / "tornado.png")
+
+    _atomic(args.out, write)
+    print(f"wrote {args.out}/sensitivity.json, sensitivity.csv, tornado.png ({res.wall_time_s:.1f} s incl. compile)")
+    return EXIT_OK
+
+
+def cmd_tune(args):
+    from .cases import build_scenario, load_scenario
+    from .config import ConfigError
+    from .experiments.sensitivity import SolveFailedError, tune, tuned_config
+    from .toml_out import dumps
+
+    _check_n(args.n)
+    if args.n_heldout is not None and args.n_heldout < 1:
+        raise ConfigError(f"--n-heldout = {args.n_heldout} must be at least 1")
+    sc = load_scenario(args.config)
+    try:
+        res = tune(sc, args.metric, args.wrt, n=args.n, n_heldout=args.n_heldout, steps=args.steps,
+                   learning_rate=args.lr, mode=args.mode, seed=args.seed, t_final=args.t_final, log=print)
+    except SolveFailedError as e:
+        print(f"formation-jax: error: {e}")
+        return EXIT_FAILED
+    cfg = tuned_config(sc, res.tuned)
+    text = "# tuned by: formation-jax tune " + " ".join(
+        [args.config, "--metric", args.metric, "--wrt", *args.wrt, "--n", str(args.n)]) + "\n" + dumps(cfg)
+    build_scenario(cfg, text)  # the tuned config must validate (a ConfigError here is reported, nothing written)
+    rel = (res.heldout_after - res.heldout_before) / res.heldout_before
+    print(f"held-out mean {res.metric} ({res.n_heldout} scenarios): {res.heldout_before:.6g} -> {res.heldout_after:.6g} "
+          f"({100 * rel:+.2f} %)")
+    for k in res.tuned:
+        print(f"  {k}: {_short(res.initial[k])} -> {_short(res.tuned[k])}")
+
+    def write(tmp):
+        (tmp / "tuned.toml").write_text(text)
+        (tmp / "tune.json").write_text(json.dumps(res.to_json(), indent=2) + "\n")
+
+    _atomic(args.out, write)
+    print(f"wrote {args.out}/tuned.toml, tune.json ({res.wall_time_s:.1f} s incl. compile)")
+    return EXIT_OK
+
+
+def _short(v):
+    import numpy as np
+
+    return np.array2string(np.asarray(v), precision=5, separator=", ")
