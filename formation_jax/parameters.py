@@ -363,8 +363,36 @@ def _number_array(raw, field):
     return _array(raw, field)
 
 
+_ENTRY_RE = re.compile(r"^(.*[A-Za-z_0-9])((?:\[\d+\])+)$")
+
+
 def resolve(scenario, path: str) -> Parameter:
-    """The Parameter at a config path of the scenario; a ConfigError naming the valid paths otherwise."""
+    """The Parameter at a config path of the scenario; a ConfigError naming the valid paths otherwise.
+
+    A path may end in indices into its config field (`initial.eta[0][2]`, `gains.K_d[2]`):
+    one entry as a scalar parameter, the other entries held at their config values."""
+    m = _ENTRY_RE.match(path)
+    if m:
+        base = resolve(scenario, m.group(1))
+        idx = tuple(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
+        if len(idx) != base.value.ndim or any(i >= n for i, n in zip(idx, base.value.shape)):
+            raise ConfigError(
+                f"--wrt {path!r}: {base.path} has shape {base.value.shape}; an entry needs {base.value.ndim} "
+                f"indices within it"
+            )
+        kind = {"log-diagonal": "log", "cholesky": "identity"}.get(base.kind, base.kind)
+        if kind == "hurwitz" and len(base.value.shape) and base.value.shape == (3, 3):
+            kind = "identity"
+        full = np.asarray(base.value, float)
+
+        def write(d, y0, v, base=base, idx=idx, full=full):
+            return base.write(d, y0, jnp.asarray(full).at[idx].set(v))
+
+        return Parameter(path, np.asarray(full[idx]), kind, write, base.note)
+    return _resolve_field(scenario, path)
+
+
+def _resolve_field(scenario, path: str) -> Parameter:
     name = scenario.design_name
     cfg = tomllib.loads(scenario.config_text) if scenario.config_text else {}
     d, y0 = scenario.design, scenario.y0
@@ -399,6 +427,8 @@ def resolve(scenario, path: str) -> Parameter:
             if name == "design2" and _raw(cfg, f"initial.{key}_v") is None:
                 keys += (f"{key}_v",)
             write = _state(*keys)
+    elif raw is None and path == "disturbance.b":
+        value = np.asarray(d.disturbance, float)  # no [disturbance] table: b = 0
     else:
         if raw is None:
             raise ConfigError(f"--wrt {path!r}: the config does not set {path}; write it into the config to differentiate it")

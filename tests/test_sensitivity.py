@@ -42,3 +42,61 @@ def test_reverse_and_forward_mode_match_finite_differences():
     assert float(ga) < 0
     ls = log_sensitivity((d.A, 3000.0), (gA, ga))
     assert float(ls[1]) == pytest.approx(3000.0 * float(ga))
+
+
+# ---------------------------------------------------------------- sensitivity() by config path
+from formation_jax.experiments.sensitivity import metric_value, problem, sensitivity  # noqa: E402
+
+# a gain, an initial-state entry and a scenario parameter (the Earth-frame disturbance b_N)
+CASES = {
+    "design1": ("design1_case1.toml", 40.0, ["gains.K_d[2]", "initial.eta[0][2]", "disturbance.b[0]"],
+                SolverSettings(solver="Tsit5", rtol=1e-10, atol=1e-10, max_steps=100000)),
+    "design2": ("design2_case1.toml", 30.0, ["gains.K_dv[2]", "initial.eta[0][2]", "disturbance.b[0]"],
+                SolverSettings(solver="Tsit5", rtol=1e-10, atol=1e-10, max_steps=100000)),
+    "design3": ("design3_case1.toml", 10.0, ["gains.K_d[2]", "initial.eta[0][2]", "disturbance.b[0]"],
+                SolverSettings(solver="Kvaerno5", rtol=1e-8, atol=1e-8, max_steps=100000, newton_rtol=1e-3,
+                               newton_atol=1e-3, root_finder="Newton", pcoeff=0.3, icoeff=0.4)),
+}
+# central-difference steps: relative to the value, or absolute where the value is 0 or an angle
+FD_STEP = {"initial.eta[0][2]": 1e-4, "disturbance.b[0]": 100.0}
+
+
+def _fd(pb, path, step):
+    f = metric_value(pb)
+    v0 = pb.values()
+    x = float(v0[path])
+    h = FD_STEP.get(path, 1e-4 * abs(x))
+    hi = float(f({**v0, path: jnp.asarray(x + h)}))
+    lo = float(f({**v0, path: jnp.asarray(x - h)}))
+    return (hi - lo) / (2 * h)
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def solved(request):
+    name = request.param
+    cfg, t1, wrt, st = CASES[name]
+    res = {m: sensitivity(CONFIGS / cfg, "sync_energy", wrt, mode=m, t_final=t1, settings=st) for m in ("forward", "reverse")}
+    pb = problem(CONFIGS / cfg, "sync_energy", wrt, t_final=t1, settings=st)
+    fd = {p: _fd(pb, p, None) for p in wrt}
+    return name, res, fd
+
+
+@pytest.mark.slow
+def test_sync_energy_gradients_match_central_differences_in_both_modes(solved):
+    name, res, fd = solved
+    for mode, r in res.items():
+        assert r.mode == mode and r.differentiable and not r.warnings
+        for path, g in r.gradient.items():
+            assert np.shape(g) == ()
+            assert abs(float(g) - fd[path]) <= 1e-4 * abs(fd[path]), (name, mode, path, float(g), fd[path])
+
+
+@pytest.mark.slow
+def test_forward_mode_equals_reverse_mode(solved):
+    name, res, _ = solved
+    f, r = res["forward"], res["reverse"]
+    assert f.value == pytest.approx(r.value, rel=1e-12)
+    for path in f.gradient:
+        assert float(f.gradient[path]) == pytest.approx(float(r.gradient[path]), rel=1e-6), (name, path)
+        # elasticity = x dJ/dx / J by definition
+        assert float(f.elasticity[path]) == pytest.approx(float(f.params[path]) * float(f.gradient[path]) / f.value)

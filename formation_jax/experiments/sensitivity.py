@@ -46,6 +46,9 @@ from ..parameters import Parameter, apply, from_free, resolve, to_free
 from ..simulate import SolverSettings, solve
 
 ABS_EPS = 1e-4  # m/s and rad/s: the smooth |x| of the damping (B.3) on the gradient path
+# Tolerances of the gradient solves when the caller gives no settings: the config's, tightened
+# to at most these (explicit / implicit solvers); docs/sensitivity.md, "The gradient remedy".
+GRADIENT_RTOL = {"explicit": 1e-10, "implicit": 1e-8}
 FORWARD_MAX_SCALARS = 4  # "auto": forward mode up to this many scalar parameters (docs/sensitivity.md)
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 MODES = ("auto", "forward", "reverse")
@@ -127,9 +130,22 @@ def problem(config, metric, wrt, t_final=None, settings=None, eps=ABS_EPS) -> Pr
             raise ConfigError(f"t_final = {t_final} must be after the start time {ts[0]:g}")
         dt = ts[1] - ts[0] if ts.size > 1 else 1.0
         ts = np.linspace(ts[0], t_final, int(round((t_final - ts[0]) / dt)) + 1)
-    st = sc.settings if settings is None else settings
+    st = gradient_settings(sc.settings) if settings is None else settings
     base = O.smooth_damping(sc.design, eps) if eps > 0 else sc.design
     return Problem(sc, metric, params, ts, st, eps, base)
+
+
+def gradient_settings(settings: SolverSettings) -> SolverSettings:
+    """The config's solver settings with rtol, atol tightened to GRADIENT_RTOL (and
+    max_steps raised by the expected step growth of a 5th-order method)."""
+    import dataclasses
+
+    from ..simulate import IMPLICIT_SOLVERS
+
+    tol = GRADIENT_RTOL["implicit" if settings.solver in IMPLICIT_SOLVERS else "explicit"]
+    rtol, atol = min(settings.rtol, tol), min(settings.atol, tol)
+    grow = max(settings.rtol / rtol, 1.0) ** 0.2
+    return dataclasses.replace(settings, rtol=rtol, atol=atol, max_steps=int(settings.max_steps * grow) + 1)
 
 
 def _metric_fn(pb: Problem, adjoint):
@@ -159,7 +175,11 @@ def value_and_gradient(pb: Problem, mode: str):
         J = _metric_fn(pb, diffrax.ForwardMode())
 
         def f(values, offset):
-            grad, (val, out) = jax.jacfwd(lambda v: (J(v, offset)[0], J(v, offset)), has_aux=True)(values)
+            def both(v):
+                val, out = J(v, offset)
+                return val, (val, out)
+
+            grad, (val, out) = jax.jacfwd(both, has_aux=True)(values)
             return val, grad, out
 
         return f
@@ -210,6 +230,8 @@ class SensitivityResult:
     warnings: list = field(default_factory=list)
     wall_time_s: float = float("nan")
     eps: float = ABS_EPS
+    rtol: float = float("nan")
+    atol: float = float("nan")
 
     def to_json(self) -> dict:
         out = {
@@ -222,6 +244,8 @@ class SensitivityResult:
             "differentiable": self.differentiable,
             "warnings": list(self.warnings),
             "abs_eps": self.eps,
+            "rtol": self.rtol,
+            "atol": self.atol,
             "n": self.n,
             "wall_time_s": self.wall_time_s,
         }
@@ -301,7 +325,8 @@ def sensitivity(config, metric, wrt, mode="auto", n=0, seed=0, t_final=None, set
         )
     warns = _warnings(pb, bool(np.any(np.asarray(out.hard_limit_active))))
     res = SensitivityResult(metric, 0.0, {}, {}, mode, {k: p.value for k, p in pb.params.items()},
-                            wall_time_s=wall, eps=eps, warnings=warns, differentiable=not warns)
+                            wall_time_s=wall, eps=eps, warnings=warns, differentiable=not warns,
+                            rtol=pb.settings.rtol, atol=pb.settings.atol)
     if n and n > 0:
         res.n = int(n)
         res.values = val

@@ -1,0 +1,147 @@
+"""Sensitivity through faults, non-differentiable points, tuning and the two commands."""
+
+import json
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import tomllib
+
+from formation_jax.cases import build_scenario, scenario_from_text
+from formation_jax.cli import main
+from formation_jax.config import ConfigError
+from formation_jax.experiments.sensitivity import choose_mode, metric_value, problem, sensitivity, tuned_config
+from formation_jax.simulate import SolverSettings
+from formation_jax.toml_out import dumps
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+BASE = (CONFIGS / "design1_case1.toml").read_text()
+SET = SolverSettings(solver="Tsit5", rtol=1e-10, atol=1e-10, max_steps=100000)
+
+
+def with_fault(table: str):
+    return scenario_from_text(BASE + "\n" + table)
+
+
+SMOOTH_BLACKOUT = """
+[[faults]]
+kind = "blackout"
+vessels = [1]
+start = 10.0
+end = 25.0
+smooth = true
+sharpness = 2.0
+"""
+
+
+@pytest.mark.slow
+def test_post_blackout_peak_gradient_matches_central_differences():
+    """d peak_formation_error_smooth / d a_k through a smooth blackout of vessel 1."""
+    sc = with_fault(SMOOTH_BLACKOUT)
+    wrt = ["gains.potential.a", "faults[0].start"]
+    res = sensitivity(sc, "peak_formation_error_smooth", wrt, mode="reverse", t_final=40.0, settings=SET)
+    assert res.differentiable and not res.warnings
+    pb = problem(sc, "peak_formation_error_smooth", wrt, t_final=40.0, settings=SET)
+    f = metric_value(pb)
+    v0 = pb.values()
+    for path, h in (("gains.potential.a", 0.3), ("faults[0].start", 1e-3)):
+        x = float(v0[path])
+        fd = (float(f({**v0, path: jnp.asarray(x + h)})) - float(f({**v0, path: jnp.asarray(x - h)}))) / (2 * h)
+        assert float(res.gradient[path]) == pytest.approx(fd, rel=1e-4), path
+    assert float(res.gradient["gains.potential.a"]) != 0.0
+
+
+@pytest.mark.slow
+def test_active_hard_limit_is_reported_not_differentiable():
+    """A hard surge limit that binds: the result says so instead of a silent number."""
+    sc = with_fault('\n[[faults]]\nkind = "surge_limit"\nvessels = [1, 2, 3]\nu_max = 0.2\n')
+    res = sensitivity(sc, "sync_energy", ["gains.potential.a"], t_final=30.0)
+    assert not res.differentiable
+    assert any("hard limit faults[0] binds" in w and "smooth = true" in w for w in res.warnings)
+    assert res.to_json()["differentiable"] is False
+
+
+def test_bad_metric_and_path_are_one_sentence_and_write_nothing(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["sensitivity", str(CONFIGS / "design1_case1.toml"), "--metric", "nope", "--wrt", "gains.K_d",
+                 "--out", str(out)]) == 2
+    assert "--metric 'nope' is not an outcome metric; valid metrics are: sync_energy" in capsys.readouterr().err
+    assert main(["tune", str(CONFIGS / "design1_case1.toml"), "--metric", "sync_energy", "--wrt", "gains.Kd",
+                 "--out", str(out)]) == 2
+    assert "'gains.Kd' is not a parameter of design1" in capsys.readouterr().err
+    assert main(["sensitivity", str(CONFIGS / "design1_case1.toml"), "--metric", "sync_energy", "--wrt", "gains.K_d",
+                 "--mode", "sideways", "--out", str(out)]) == 2
+    assert "--mode 'sideways' is not valid" in capsys.readouterr().err
+    assert not out.exists()
+
+
+SHORT = 30.0
+
+
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory):
+    """`formation-jax tune` on a small problem: the synchronization gain a_k over 30 s."""
+    out = tmp_path_factory.mktemp("tune") / "t"
+    code = main(["tune", str(CONFIGS / "design1_case1.toml"), "--metric", "sync_energy", "--wrt", "gains.potential.a",
+                 "--n", "2", "--steps", "4", "--lr", "0.3", "--t-final", str(SHORT), "--out", str(out)])
+    assert code == 0
+    return out
+
+
+@pytest.mark.slow
+def test_tune_lowers_the_heldout_metric_and_the_tuned_config_validates(tuned):
+    rep = json.loads((tuned / "tune.json").read_text())
+    assert rep["heldout_after"] < rep["heldout_before"]
+    assert rep["train_after"] <= rep["history"][0]
+    text = (tuned / "tuned.toml").read_text()
+    sc = build_scenario(tomllib.loads(text), text)  # validates
+    a = float(np.asarray(sc.design.potential.a))
+    assert a == pytest.approx(rep["tuned"]["gains.potential.a"], rel=1e-12) and a != 3000.0
+    # `run` on the tuned config reproduces the improvement on the config's own scenario
+    from formation_jax.pipeline import run
+
+    def short(cfg):
+        cfg["simulation"]["t_final"] = SHORT
+        t = dumps(cfg)
+        return build_scenario(tomllib.loads(t), t)
+
+    before = run(short(tomllib.loads(BASE))).metrics["sync_energy"]
+    after = run(short(tomllib.loads(text))).metrics["sync_energy"]
+    assert after < before
+
+
+def test_tuned_config_rewrites_P_from_the_lyapunov_equation():
+    """Tuning A writes a P that passes validation: P A + A^T P = -Q with the config's Q."""
+    sc = scenario_from_text(BASE)
+    cfg = tuned_config(sc, {"gains.A": np.array([-0.05, -0.01, -0.03])})
+    P = np.asarray(cfg["gains"]["P"], float)
+    assert P.shape == (3,)
+    A0, P0 = np.array([-0.02, -0.02, -0.03]), np.array([1.5e-2, 1.5e-2, 1.5e-7])
+    Q = -2 * A0 * P0  # diagonal case: Q = -(PA + A^T P)
+    np.testing.assert_allclose(-2 * np.array([-0.05, -0.01, -0.03]) * P, Q, rtol=1e-12)
+    build_scenario(cfg, dumps(cfg))
+    with pytest.raises(ConfigError, match="gains.A has an eigenvalue with real part"):
+        bad = tomllib.loads(BASE)
+        bad["gains"]["A"] = [0.01, -0.02, -0.03]
+        build_scenario(bad, "")
+
+
+@pytest.mark.slow
+def test_sensitivity_command_writes_json_csv_and_tornado(tmp_path, capsys):
+    out = tmp_path / "s"
+    code = main(["sensitivity", str(CONFIGS / "design1_case1.toml"), "--metric", "control_energy",
+                 "--wrt", "gains.K_d", "gains.potential.a", "--n", "2", "--t-final", "20", "--out", str(out)])
+    assert code == 0
+    rep = json.loads((out / "sensitivity.json").read_text())
+    assert rep["metric"] == "control_energy" and rep["mode"] == choose_mode("auto", 4)
+    assert np.shape(rep["gradient"]["gains.K_d"]) == (3,) and np.shape(rep["gradient"]["gains.potential.a"]) == ()
+    assert len(rep["values"]) == 2 and rep["value"] == pytest.approx(np.mean(rep["values"]))
+    dist = rep["distribution"]["gains.K_d"]
+    assert np.all(np.asarray(dist["q05"]) <= np.asarray(dist["q95"]))
+    np.testing.assert_allclose(rep["elasticity"]["gains.K_d"],
+                               np.asarray([6.5e4, 6.5e4, 1.3e7]) * np.asarray(rep["gradient"]["gains.K_d"]) / rep["value"])
+    rows = (out / "sensitivity.csv").read_text().splitlines()
+    assert rows[0].startswith("path,index,value,gradient,elasticity") and len(rows) == 1 + 4
+    assert (out / "tornado.png").stat().st_size > 1000
+    assert "gains.K_d[2]" in capsys.readouterr().out
