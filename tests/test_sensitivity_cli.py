@@ -121,6 +121,10 @@ def test_tuned_config_rewrites_P_from_the_lyapunov_equation():
     Q = -2 * A0 * P0  # diagonal case: Q = -(PA + A^T P)
     np.testing.assert_allclose(-2 * np.array([-0.05, -0.01, -0.03]) * P, Q, rtol=1e-12)
     build_scenario(cfg, dumps(cfg))
+    cfg = tuned_config(sc, {"initial.eta[0][2]": np.asarray(0.5), "disturbance.b": np.array([1.0, 2.0, 3.0])})
+    assert cfg["initial"]["eta"][0][2] == 0.5 and cfg["initial"]["eta"][1][2] == "-pi/3"
+    assert cfg["disturbance"]["b"] == [1.0, 2.0, 3.0]
+    build_scenario(cfg, dumps(cfg))
     with pytest.raises(ConfigError, match="gains.A has an eigenvalue with real part"):
         bad = tomllib.loads(BASE)
         bad["gains"]["A"] = [0.01, -0.02, -0.03]

@@ -536,4 +536,5 @@ def _set(cfg, path, value):
     node = cfg
     for part in parts[:-1]:
         node = node[int(part[1:-1])] if part.startswith("[") else node.setdefault(part, {})
-    node[parts[-1]] = value
+    last = parts[-1]
+    node[int(last[1:-1]) if last.startswith("[") else last] = value
