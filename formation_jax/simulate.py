@@ -63,7 +63,7 @@ class SolverSettings(eqx.Module):
         return cls()
 
     def make_controller(self, jump_ts, norm=None):
-        """`norm` of the scaled error (default diffrax.rms_norm over the whole state)."""
+        """`norm` of the scaled error (default: the RMS norm over the whole state)."""
         if self.fixed_step is not None:
             return diffrax.ConstantStepSize()
         pid = diffrax.PIDController(

@@ -61,8 +61,7 @@ CASES = {
 FD_STEP = {"initial.eta[0][2]": 1e-4, "disturbance.b[0]": 100.0}
 
 
-def _fd(pb, path, step):
-    f = metric_value(pb)
+def _fd(pb, f, path):
     v0 = pb.values()
     x = float(v0[path])
     h = FD_STEP.get(path, 1e-4 * abs(x))
@@ -77,7 +76,8 @@ def solved(request):
     cfg, t1, wrt, st = CASES[name]
     res = {m: sensitivity(CONFIGS / cfg, "sync_energy", wrt, mode=m, t_final=t1, settings=st) for m in ("forward", "reverse")}
     pb = problem(CONFIGS / cfg, "sync_energy", wrt, t_final=t1, settings=st)
-    fd = {p: _fd(pb, p, None) for p in wrt}
+    f = metric_value(pb)
+    fd = {p: _fd(pb, f, p) for p in wrt}
     return name, res, fd
 
 

@@ -149,3 +149,37 @@ def test_sensitivity_command_writes_json_csv_and_tornado(tmp_path, capsys):
     assert rows[0].startswith("path,index,value,gradient,elasticity") and len(rows) == 1 + 4
     assert (out / "tornado.png").stat().st_size > 1000
     assert "gains.K_d[2]" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_run_writes_the_outcome_metrics_from_the_same_solve():
+    """`run` accumulates the outcome metrics in its one solve; the trajectory is the plain
+    solve's (the accumulators stay out of the step-size control)."""
+    import jax
+
+    from formation_jax.outcomes import NAMES
+    from formation_jax.pipeline import run
+    from formation_jax.simulate import simulate
+
+    sc = scenario_from_text(BASE.replace("t_final = 1000.0", "t_final = 50.0"))
+    res = run(sc)
+    m = res.metrics
+    assert set(NAMES) <= set(m)
+    plain = simulate(sc.design, sc.y0, sc.ts, sc.settings)
+    assert int(plain.num_steps) == int(res.trajectory.num_steps)
+    for a, b in zip(jax.tree_util.tree_leaves(plain.ys), jax.tree_util.tree_leaves(res.trajectory.ys)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+    ds, t = res.dataset, res.dataset.time.values
+    z = ds.z.values.reshape(len(t), -1)
+    zLz = np.einsum("ti,ij,tj->t", z, np.asarray(sc.design.L1), z)
+    q = ds.q.values
+    qPq = np.einsum("ti,ij,tj->t", q, np.asarray(sc.design.P), q)
+    # exact quadratures on the solver's steps vs trapezoids on the 1 s output grid
+    assert m["sync_energy"] == pytest.approx(np.trapezoid(zLz, t), rel=1e-4)
+    assert m["path_energy"] == pytest.approx(np.trapezoid(qPq, t), rel=1e-4)
+    assert m["control_energy"] == pytest.approx(m["control_effort"], rel=1e-3)
+    assert m["terminal_sync_error"] == pytest.approx(zLz[-1], rel=1e-10)
+    assert m["terminal_path_error"] == pytest.approx(qPq[-1], rel=1e-10)
+    # the smooth peak never exceeds the max, the smooth minimum never undercuts the min
+    assert 0.5 * np.sqrt(zLz.max()) < m["peak_formation_error_smooth"] <= np.sqrt(zLz.max())
+    assert m["min_distance"] <= m["min_distance_smooth"] < 1.5 * m["min_distance"]
