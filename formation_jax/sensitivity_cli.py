@@ -161,7 +161,8 @@ def cmd_tune(args):
         return EXIT_FAILED
     cfg = tuned_config(sc, res.tuned)
     text = "# tuned by: formation-jax tune " + " ".join(
-        [args.config, "--metric", args.metric, "--wrt", *args.wrt, "--n", str(args.n)]) + "\n" + dumps(cfg)
+        [args.config, "--metric", args.metric, "--wrt", *args.wrt, "--n", str(args.n), "--steps", str(args.steps),
+         "--lr", str(args.lr)] + (["--t-final", str(args.t_final)] if args.t_final else [])) + "\n" + dumps(cfg)
     build_scenario(cfg, text)  # the tuned config must validate (a ConfigError here is reported, nothing written)
     rel = (res.heldout_after - res.heldout_before) / res.heldout_before
     print(f"held-out mean {res.metric} ({res.n_heldout} scenarios): {res.heldout_before:.6g} -> {res.heldout_after:.6g} "

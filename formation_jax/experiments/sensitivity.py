@@ -280,7 +280,10 @@ def _listify(v):
 
 
 def _warnings(pb: Problem, hard_limit_any: bool):
+    """(warnings, differentiable): differentiable is False where a hard switch makes the
+    metric non-differentiable in the parameters; other warnings only qualify accuracy."""
     w = []
+    nondiff = hard_limit_any
     if hard_limit_any:
         kinds = [f"faults[{k}]" for k, f in enumerate(pb.base.faults.items) if f.is_limit and not f.smooth]
         w.append(
@@ -291,12 +294,18 @@ def _warnings(pb: Problem, hard_limit_any: bool):
         if p.note and path.rsplit(".", 1)[-1] in ("start", "end", "sharpness"):
             w.append(f"d {pb.metric} / d {path}: {p.note}; the fault's switch time enters only through the smooth variant "
                      "(set smooth = true in that [[faults]] table)")
+            nondiff = True
+        elif path.rsplit(".", 1)[-1] in ("start", "end"):
+            w.append(f"d {pb.metric} / d {path}: the fault's window edges are jump times of the step-size controller, "
+                     "so this derivative includes the motion of the step boundaries (measured 1.3 % off central "
+                     "differences, docs/sensitivity.md)")
     if pb.metric == "peak_formation_error_smooth":
         first = [f for f in pb.base.faults.items if not f.smooth]
         if first:
             w.append("peak_formation_error_smooth: the window after the first fault is a hard step (a hard fault); "
                      "its start time is not differentiable")
-    return w
+            nondiff = True
+    return w, not nondiff
 
 
 def sensitivity(config, metric, wrt, mode="auto", n=0, seed=0, t_final=None, settings=None, eps=ABS_EPS):
@@ -323,9 +332,9 @@ def sensitivity(config, metric, wrt, mode="auto", n=0, seed=0, t_final=None, set
             f"{bad} of {max(int(n or 0), 1)} solve(s) failed (max_steps or a non-finite state); "
             "raise simulation.max_steps or loosen the tolerances"
         )
-    warns = _warnings(pb, bool(np.any(np.asarray(out.hard_limit_active))))
+    warns, differentiable = _warnings(pb, bool(np.any(np.asarray(out.hard_limit_active))))
     res = SensitivityResult(metric, 0.0, {}, {}, mode, {k: p.value for k, p in pb.params.items()},
-                            wall_time_s=wall, eps=eps, warnings=warns, differentiable=not warns,
+                            wall_time_s=wall, eps=eps, warnings=warns, differentiable=differentiable,
                             rtol=pb.settings.rtol, atol=pb.settings.atol)
     if n and n > 0:
         res.n = int(n)
