@@ -70,13 +70,13 @@ def _fd(pb, f, path):
     return (hi - lo) / (2 * h)
 
 
-# Measured in this session (docs/sensitivity.md, "Test status"): Design 1 passes both tests;
-# for Design 2 the forward-mode d sync_energy / d b_N is 2.6e-4 off central differences
-# (0.0070731 vs 0.0070713) and forward vs reverse differ by more than 1e-6 -- cause not
-# found yet; Design 3 was not finished within the session. Marked, not loosened.
+# Measured in this session (docs/sensitivity.md, "Test status"): Designs 1 and 3 pass both
+# tests; for Design 2 the forward-mode d sync_energy / d b_N is 2.6e-4 off central
+# differences (0.0070731 vs 0.0070713) and the forward- and reverse-mode values of the
+# metric differ by 6.7e-9 relative (different step sequences) -- cause not found yet.
+# Marked, not loosened.
 _OPEN = {
-    "design2": "d/d b_N 2.6e-4 off central differences in forward mode (measured); open",
-    "design3": "not verified within the session (Kvaerno5 compile); open",
+    "design2": "d/d b_N 2.6e-4 off central differences in forward mode; forward/reverse values differ 6.7e-9 (measured); open",
 }
 PARAMS = [pytest.param(n, marks=pytest.mark.xfail(reason=_OPEN[n], strict=False)) if n in _OPEN else n
           for n in sorted(CASES)]
