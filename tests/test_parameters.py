@@ -4,7 +4,6 @@ No solve here: these are fast."""
 
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -42,7 +42,7 @@ import numpy as np
 
 from .. import outcomes as O
 from ..config import ConfigError
-from ..parameters import Parameter, apply, from_free, resolve, to_free
+from ..parameters import apply, from_free, resolve, to_free
 from ..simulate import SolverSettings, solve
 
 ABS_EPS = 1e-4  # m/s and rad/s: the smooth |x| of the damping (B.3) on the gradient path
