@@ -59,12 +59,16 @@ CASES = {
 }
 # central-difference steps: relative to the value, or absolute where the value is 0 or an angle
 FD_STEP = {"initial.eta[0][2]": 1e-4, "disturbance.b[0]": 100.0}
+# Design 2's metric is noisy at 4e-9 relative (the adaptive steps change with b_N; measured:
+# central differences over 30 s at rtol 1e-10 give 0.0071077, 0.0070713, 0.0070723, 0.0070730
+# for h = 10, 100, 1000, 5000 N): the step must be large against that noise.
+FD_STEP_DESIGN = {("design2", "disturbance.b[0]"): 5000.0}
 
 
 def _fd(pb, f, path):
     v0 = pb.values()
     x = float(v0[path])
-    h = FD_STEP.get(path, 1e-4 * abs(x))
+    h = FD_STEP_DESIGN.get((pb.scenario.design_name, path), FD_STEP.get(path, 1e-4 * abs(x)))
     hi = float(f({**v0, path: jnp.asarray(x + h)}))
     lo = float(f({**v0, path: jnp.asarray(x - h)}))
     return (hi - lo) / (2 * h)
@@ -107,7 +111,8 @@ def test_sync_energy_gradients_match_central_differences_in_both_modes(solved):
 def test_forward_mode_equals_reverse_mode(solved):
     name, res, _ = solved
     f, r = res["forward"], res["reverse"]
-    assert f.value == pytest.approx(r.value, rel=1e-12)
+    # two compiled programs: their values agree to the solver's noise (Design 2: 6.7e-9 measured)
+    assert f.value == pytest.approx(r.value, rel=1e-8)
     for path in f.gradient:
         assert float(f.gradient[path]) == pytest.approx(float(r.gradient[path]), rel=1e-6), (name, path)
         # elasticity = x dJ/dx / J by definition
