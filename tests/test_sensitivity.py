@@ -75,12 +75,13 @@ def _fd(pb, f, path):
 
 
 # Measured in this session (docs/sensitivity.md, "Test status"): Designs 1 and 3 pass both
-# tests; for Design 2 the forward-mode d sync_energy / d b_N is 2.6e-4 off central
-# differences (0.0070731 vs 0.0070713) and the forward- and reverse-mode values of the
-# metric differ by 6.7e-9 relative (different step sequences) -- cause not found yet.
-# Marked, not loosened.
+# tests. Design 2 does not yet: its metric is noisy at ~4e-9 relative in the parameters
+# (the adaptive steps change with them), so central differences need large steps, and
+# the gradients of the discretized solve are not converged at rtol 1e-10: d/d b_N is
+# 0.0070731 (forward) vs 0.0070715 (reverse) vs 0.0070730 (differences, h = 5000 N), and
+# d/d K_dv[2] 1.5323e-4 (forward) vs 1.5305e-4 (differences, h = 1e3). Marked, not loosened.
 _OPEN = {
-    "design2": "d/d b_N 2.6e-4 off central differences in forward mode; forward/reverse values differ 6.7e-9 (measured); open",
+    "design2": "gradients not converged at rtol 1e-10: forward/reverse/differences differ by 1e-4..1e-3 (measured); open",
 }
 PARAMS = [pytest.param(n, marks=pytest.mark.xfail(reason=_OPEN[n], strict=False)) if n in _OPEN else n
           for n in sorted(CASES)]
