@@ -40,7 +40,8 @@ import jax
 import numpy as np
 
 from .closed_loop import Observation
-from .simulate import SolverSettings, Trajectory, solve
+from .outcomes import Outcomes, trajectory_and_outcomes
+from .simulate import SolverSettings, Trajectory
 
 _VERSIONED = ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "lineax")
 
@@ -78,13 +79,13 @@ def _key(name: str, treedef, leaves, settings: SolverSettings) -> str:
 
 
 def _solve_and_signals(design, y0, ts, settings):
-    traj = solve(design, y0, ts, settings)
+    traj, outcomes = trajectory_and_outcomes(design, y0, ts, settings)
     sig = jax.vmap(design.evaluate)(traj.ts, traj.ys)
     sig.pop("derivative", None)
     obs = jax.vmap(design.observe)(traj.ts, traj.ys)
     stats = (traj.num_steps, traj.num_accepted_steps, traj.num_rejected_steps, traj.result_code, traj.success)
     # plain dicts and tuples only: the exported function's output tree must serialize
-    return {"ys": traj.ys, "stats": stats, "signals": sig, "observations": _fields(obs)}
+    return {"ys": traj.ys, "stats": stats, "signals": sig, "observations": _fields(obs), "outcomes": _fields(outcomes)}
 
 
 def _fields(module) -> dict:
@@ -93,11 +94,12 @@ def _fields(module) -> dict:
 
 @dataclass
 class Solved:
-    """A solve with its diagnostic signals and closed_loop.Observation series."""
+    """A solve with its diagnostic signals, closed_loop.Observation series and outcomes."""
 
     trajectory: Trajectory
     signals: dict
     observations: Observation
+    outcomes: Outcomes
     from_cache: bool
 
 
@@ -133,8 +135,9 @@ def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = 
 
 
 def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(), folder: Path | None = None) -> Solved:
-    """`simulate.solve`, `simulate.signals` and `simulate.observations` in one exported,
-    disk-cached computation (see the module docstring)."""
+    """`outcomes.simulate_outcomes` (the trajectory and the outcome metrics of one solve),
+    `simulate.signals` and `simulate.observations` in one exported, disk-cached
+    computation (see the module docstring)."""
     import time
 
     ts = np.asarray(ts, dtype=float)
@@ -157,4 +160,4 @@ def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(
         success=ok,
         wall_time=wall,
     )
-    return Solved(traj, out["signals"], Observation(**out["observations"]), hit)
+    return Solved(traj, out["signals"], Observation(**out["observations"]), Outcomes(**out["outcomes"]), hit)

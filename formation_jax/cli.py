@@ -10,6 +10,8 @@
     formation-jax animate RUN_DIR           RUN_DIR/animation.gif (+ .mp4 where ffmpeg exists)
     formation-jax montecarlo CONFIG --n N --out DIR          a Monte Carlo study ([montecarlo] section)
     formation-jax sweep CONFIG --grid PATH=LO:HI:N --out DIR  a grid of config values in one batch
+    formation-jax sensitivity CONFIG ...    gradients/elasticities of an outcome metric (sensitivity_cli.py)
+    formation-jax tune CONFIG ...           gradient-based tuning over a batch (sensitivity_cli.py)
 
 Every command that reads a config takes `--set key.path=value` (repeatable), checked
 like the file. Exit codes: 0 success, 1 a solve failed, 2 bad input (one sentence,
@@ -308,6 +310,9 @@ def build_parser():
     add_set_argument(w)
     w.set_defaults(fn=cmd_sweep)
     add_animate_parsers(sub, r)
+    from .sensitivity_cli import add_parsers as add_sensitivity_parsers
+
+    add_sensitivity_parsers(sub)
     return p
 
 

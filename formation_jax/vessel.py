@@ -5,6 +5,10 @@
 
 with D(nu) = D_L + D_u|u| + D_v|v| + D_r|r| (B.3) and C(nu) computed from the
 mass matrix as in (B.10).
+
+`abs_eps` > 0 replaces |x| in (B.3) by sqrt(x^2 + abs_eps^2), a C-infinity
+damping for gradients through the solve (docs/sensitivity.md, "The gradient
+remedy"); the default 0 is the thesis's model.
 """
 
 from __future__ import annotations
@@ -25,13 +29,17 @@ class Vessel(eqx.Module):
     D_u: jnp.ndarray
     D_v: jnp.ndarray
     D_r: jnp.ndarray
+    abs_eps: float = eqx.field(static=True, default=0.0)  # smooth |x| of (B.3) when > 0
 
     def speed_magnitudes(self, nu):
-        """(|u|, |v|, |r|), the weights of D_u, D_v, D_r in (B.3); shape of nu."""
+        """(|u|, |v|, |r|), the weights of D_u, D_v, D_r in (B.3); shape of nu. With
+        abs_eps > 0 each |x| is sqrt(x^2 + abs_eps^2) (smooth, for gradients)."""
+        if self.abs_eps > 0:
+            return jnp.sqrt(nu * nu + self.abs_eps**2)
         return jnp.abs(nu)
 
     def damping(self, nu):
-        """D(nu) of (B.3)."""
+        """D(nu) of (B.3); with abs_eps > 0 each |x| is sqrt(x^2 + abs_eps^2)."""
         return self.damping_matrices(nu)
 
     def coriolis(self, nu):

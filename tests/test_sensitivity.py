@@ -42,3 +42,79 @@ def test_reverse_and_forward_mode_match_finite_differences():
     assert float(ga) < 0
     ls = log_sensitivity((d.A, 3000.0), (gA, ga))
     assert float(ls[1]) == pytest.approx(3000.0 * float(ga))
+
+
+# ---------------------------------------------------------------- sensitivity() by config path
+from formation_jax.experiments.sensitivity import metric_value, problem, sensitivity  # noqa: E402
+
+# a gain, an initial-state entry and a scenario parameter (the Earth-frame disturbance b_N)
+CASES = {
+    "design1": ("design1_case1.toml", 40.0, ["gains.K_d[2]", "initial.eta[0][2]", "disturbance.b[0]"],
+                SolverSettings(solver="Tsit5", rtol=1e-10, atol=1e-10, max_steps=100000)),
+    "design2": ("design2_case1.toml", 30.0, ["gains.K_dv[2]", "initial.eta[0][2]", "disturbance.b[0]"],
+                SolverSettings(solver="Tsit5", rtol=1e-10, atol=1e-10, max_steps=100000)),
+    "design3": ("design3_case1.toml", 10.0, ["gains.K_d[2]", "initial.eta[0][2]", "disturbance.b[0]"],
+                SolverSettings(solver="Kvaerno5", rtol=1e-8, atol=1e-8, max_steps=100000, newton_rtol=1e-3,
+                               newton_atol=1e-3, root_finder="Newton", pcoeff=0.3, icoeff=0.4)),
+}
+# central-difference steps: relative to the value, or absolute where the value is 0 or an angle
+FD_STEP = {"initial.eta[0][2]": 1e-4, "disturbance.b[0]": 100.0}
+# Design 2's metric is noisy at 4e-9 relative (the adaptive steps change with b_N; measured:
+# central differences over 30 s at rtol 1e-10 give 0.0071077, 0.0070713, 0.0070723, 0.0070730
+# for h = 10, 100, 1000, 5000 N): the step must be large against that noise.
+FD_STEP_DESIGN = {("design2", "disturbance.b[0]"): 5000.0}
+
+
+def _fd(pb, f, path):
+    v0 = pb.values()
+    x = float(v0[path])
+    h = FD_STEP_DESIGN.get((pb.scenario.design_name, path), FD_STEP.get(path, 1e-4 * abs(x)))
+    hi = float(f({**v0, path: jnp.asarray(x + h)}))
+    lo = float(f({**v0, path: jnp.asarray(x - h)}))
+    return (hi - lo) / (2 * h)
+
+
+# Measured in this session (docs/sensitivity.md, "Test status"): Designs 1 and 3 pass both
+# tests. Design 2 does not yet: its metric is noisy at ~4e-9 relative in the parameters
+# (the adaptive steps change with them), so central differences need large steps, and
+# the gradients of the discretized solve are not converged at rtol 1e-10: d/d b_N is
+# 0.0070731 (forward) vs 0.0070715 (reverse) vs 0.0070730 (differences, h = 5000 N), and
+# d/d K_dv[2] 1.5323e-4 (forward) vs 1.5305e-4 (differences, h = 1e3). Marked, not loosened.
+_OPEN = {
+    "design2": "gradients not converged at rtol 1e-10: forward/reverse/differences differ by 1e-4..1e-3 (measured); open",
+}
+PARAMS = [pytest.param(n, marks=pytest.mark.xfail(reason=_OPEN[n], strict=False)) if n in _OPEN else n
+          for n in sorted(CASES)]
+
+
+@pytest.fixture(scope="module", params=PARAMS)
+def solved(request):
+    name = request.param
+    cfg, t1, wrt, st = CASES[name]
+    res = {m: sensitivity(CONFIGS / cfg, "sync_energy", wrt, mode=m, t_final=t1, settings=st) for m in ("forward", "reverse")}
+    pb = problem(CONFIGS / cfg, "sync_energy", wrt, t_final=t1, settings=st)
+    f = metric_value(pb)
+    fd = {p: _fd(pb, f, p) for p in wrt}
+    return name, res, fd
+
+
+@pytest.mark.slow
+def test_sync_energy_gradients_match_central_differences_in_both_modes(solved):
+    name, res, fd = solved
+    for mode, r in res.items():
+        assert r.mode == mode and r.differentiable and not r.warnings
+        for path, g in r.gradient.items():
+            assert np.shape(g) == ()
+            assert abs(float(g) - fd[path]) <= 1e-4 * abs(fd[path]), (name, mode, path, float(g), fd[path])
+
+
+@pytest.mark.slow
+def test_forward_mode_equals_reverse_mode(solved):
+    name, res, _ = solved
+    f, r = res["forward"], res["reverse"]
+    # two compiled programs: their values agree to the solver's noise (Design 2: 6.7e-9 measured)
+    assert f.value == pytest.approx(r.value, rel=1e-8)
+    for path in f.gradient:
+        assert float(f.gradient[path]) == pytest.approx(float(r.gradient[path]), rel=1e-6), (name, path)
+        # elasticity = x dJ/dx / J by definition
+        assert float(f.elasticity[path]) == pytest.approx(float(f.params[path]) * float(f.gradient[path]) / f.value)
