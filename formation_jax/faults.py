@@ -38,6 +38,7 @@ The hard variant is the default. docs/faults.md has the models in full.
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -120,6 +121,10 @@ class AbstractFault(eqx.Module):
         """Channel availability in [0, 1] after this fault."""
         return available
 
+    # Whether the fault is a limit (surge or force): `binds` can be non-zero, and its hard
+    # variant makes an outcome metric non-differentiable where it binds (outcomes.py).
+    is_limit: ClassVar[bool] = False
+
     def binds(self, t, tau, eta, nu, plant):
         """(r,) 1 where this fault is a limit that binds on the vessel at (t, tau), else 0
         (the time-at-limit metric). Only limits bind; the default is 0."""
@@ -193,6 +198,8 @@ class SurgeLimit(AbstractFault):
     smooth: bool = eqx.field(static=True, kw_only=True, default=False)
     sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=50.0)
 
+    is_limit: ClassVar[bool] = True
+
     def gate(self, u):
         """g(u) in [0, 1]: the fraction of an accelerating surge acceleration delivered."""
         x = (self.u_max - u) / self.band
@@ -240,6 +247,8 @@ class ForceLimit(AbstractFault):
             limited = jnp.clip(tau, -m, m)
         w = self.weight(t)[:, None]
         return tau + w * (limited - tau)
+
+    is_limit: ClassVar[bool] = True
 
     def binds(self, t, tau, eta, nu, plant):
         """Where the hard clip acts: w >= 1/2 and |tau_ij| > tau_max_j in some DOF (the same
