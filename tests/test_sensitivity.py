@@ -99,6 +99,7 @@ def solved(request):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_sync_energy_gradients_match_central_differences_in_both_modes(solved):
     name, res, fd = solved
     for mode, r in res.items():
@@ -109,6 +110,7 @@ def test_sync_energy_gradients_match_central_differences_in_both_modes(solved):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_forward_mode_equals_reverse_mode(solved):
     name, res, _ = solved
     f, r = res["forward"], res["reverse"]

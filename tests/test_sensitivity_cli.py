@@ -36,6 +36,7 @@ sharpness = 2.0
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_post_blackout_peak_gradient_matches_central_differences():
     """d peak_formation_error_smooth / d a_k through a smooth blackout of vessel 1."""
     sc = with_fault(SMOOTH_BLACKOUT)
@@ -56,6 +57,7 @@ def test_post_blackout_peak_gradient_matches_central_differences():
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_active_hard_limit_is_reported_not_differentiable():
     """A hard surge limit that binds: the result says so instead of a silent number."""
     sc = with_fault('\n[[faults]]\nkind = "surge_limit"\nvessels = [1, 2, 3]\nu_max = 0.2\n')
@@ -93,6 +95,7 @@ def tuned(tmp_path_factory):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_tune_lowers_the_heldout_metric_and_the_tuned_config_validates(tuned):
     rep = json.loads((tuned / "tune.json").read_text())
     assert rep["heldout_after"] < rep["heldout_before"]
@@ -135,6 +138,7 @@ def test_tuned_config_rewrites_P_from_the_lyapunov_equation():
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_sensitivity_command_writes_json_csv_and_tornado(tmp_path, capsys):
     out = tmp_path / "s"
     code = main(["sensitivity", str(CONFIGS / "design1_case1.toml"), "--metric", "control_energy",
@@ -155,6 +159,7 @@ def test_sensitivity_command_writes_json_csv_and_tornado(tmp_path, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_run_writes_the_outcome_metrics_from_the_same_solve():
     """`run` accumulates the outcome metrics in its one solve; the trajectory is the plain
     solve's (the accumulators stay out of the step-size control)."""
