@@ -13,10 +13,9 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
+
+from .pipeline import write_folder
 
 EXIT_OK, EXIT_FAILED = 0, 1
 
@@ -45,25 +44,6 @@ def add_parsers(sub):
     t.add_argument("--steps", type=int, default=20, help="Adam steps (default 20)")
     t.add_argument("--lr", type=float, default=0.05, help="Adam learning rate in the free coordinates (default 0.05)")
     t.set_defaults(fn=cmd_tune)
-
-
-def _atomic(outdir, write):
-    outdir = Path(outdir)
-    parent = outdir.parent if str(outdir.parent) else Path(".")
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=parent))
-    try:
-        write(tmp)
-        if outdir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old-", dir=parent))
-            os.rename(outdir, old / "x")
-            os.rename(tmp, outdir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, outdir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def _check_n(n):
@@ -138,7 +118,7 @@ def cmd_sensitivity(args):
             w.writerows(rows)
         tornado(res, tmp / "tornado.png")
 
-    _atomic(args.out, write)
+    write_folder(args.out, write)
     print(f"wrote {args.out}/sensitivity.json, sensitivity.csv, tornado.png ({res.wall_time_s:.1f} s incl. compile)")
     return EXIT_OK
 
@@ -147,7 +127,7 @@ def cmd_tune(args):
     from .cases import build_scenario, load_scenario
     from .config import ConfigError
     from .experiments.sensitivity import SolveFailedError, tune, tuned_config
-    from .toml_out import dumps
+    from .config import dump_toml as dumps
 
     _check_n(args.n)
     if args.n_heldout is not None and args.n_heldout < 1:
@@ -174,7 +154,7 @@ def cmd_tune(args):
         (tmp / "tuned.toml").write_text(text)
         (tmp / "tune.json").write_text(json.dumps(res.to_json(), indent=2) + "\n")
 
-    _atomic(args.out, write)
+    write_folder(args.out, write)
     print(f"wrote {args.out}/tuned.toml, tune.json ({res.wall_time_s:.1f} s incl. compile)")
     return EXIT_OK
 

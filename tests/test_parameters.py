@@ -13,7 +13,7 @@ from scipy.linalg import solve_continuous_lyapunov
 from formation_jax.cases import load_scenario
 from formation_jax.config import ConfigError
 from formation_jax.parameters import apply, from_free, lyapunov_solve, resolve, to_free
-from formation_jax.toml_out import dumps
+from formation_jax.config import dump_toml as dumps
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 

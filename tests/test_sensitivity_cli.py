@@ -13,7 +13,7 @@ from formation_jax.cli import main
 from formation_jax.config import ConfigError
 from formation_jax.experiments.sensitivity import choose_mode, metric_value, problem, sensitivity, tuned_config
 from formation_jax.simulate import SolverSettings
-from formation_jax.toml_out import dumps
+from formation_jax.config import dump_toml as dumps
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 BASE = (CONFIGS / "design1_case1.toml").read_text()
