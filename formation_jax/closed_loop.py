@@ -99,13 +99,19 @@ def vector_field(design, t, y):
     return step(design, t, y)[2]
 
 
+def pair_distances(p):
+    """Distances of every vessel pair i < j (in triu order) of the positions p (..., r, 2)."""
+    iu, ju = jnp.triu_indices(p.shape[-2], 1)
+    return jnp.sqrt(jnp.sum((p[..., iu, :] - p[..., ju, :]) ** 2, axis=-1))
+
+
 def pairwise_min_distance(p):
     """(min distance, (i, j)) over all pairs i < j of the positions p (r, 2)."""
     r = p.shape[0]
     if r < 2:
         return jnp.asarray(jnp.inf), jnp.zeros(2, dtype=jnp.int32)
     iu, ju = jnp.triu_indices(r, 1)
-    d = jnp.sqrt(jnp.sum((p[iu] - p[ju]) ** 2, axis=-1))
+    d = pair_distances(p)
     k = jnp.argmin(d)
     return d[k], jnp.stack([iu[k], ju[k]]).astype(jnp.int32)
 

@@ -123,9 +123,7 @@ def power_mean(x, w, p):
 
 
 def _pair_distances(eta):
-    p = eta[:, :2]
-    iu, ju = jnp.triu_indices(p.shape[0], 1)
-    return jnp.sqrt(jnp.sum((p[iu] - p[ju]) ** 2, axis=-1))
+    return closed_loop.pair_distances(eta[:, :2])
 
 
 def _sample(design, t, x):

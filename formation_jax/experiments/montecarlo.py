@@ -45,10 +45,9 @@ from ..simulate import IMPLICIT_SOLVERS, SolverSettings, solve
 # ------------------------------------------------------------------ summaries
 def inter_vessel_distances(eta):
     """Distances of every vessel pair (i < j) at every saved time: eta (T, r, 3) -> (T, r(r-1)/2)."""
-    p = eta[..., :2]
-    r = p.shape[1]
-    iu, ju = np.triu_indices(r, 1)
-    return jnp.linalg.norm(p[:, iu, :] - p[:, ju, :], axis=-1)
+    from ..closed_loop import pair_distances
+
+    return pair_distances(eta[..., :2])
 
 
 def inter_vessel_distance_min(eta):
