@@ -37,7 +37,6 @@ The hard variant is the default. docs/faults.md has the models in full.
 
 from __future__ import annotations
 
-import abc
 from typing import ClassVar
 
 import equinox as eqx

@@ -157,7 +157,6 @@ def _matrix(v):
 
 
 def _block(v, n_blocks):
-    n = 3 * n_blocks
     if v.shape in ((3,), (3, 3)):
         return jnp.kron(jnp.eye(n_blocks), _matrix(v))
     return _matrix(v)

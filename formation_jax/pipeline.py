@@ -36,7 +36,7 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
     """
     if progress:  # a progress bar is a host callback: the ordinary jit path
         from .outcomes import simulate_outcomes
-        from .simulate import IMPLICIT_SOLVERS
+        from .simulate import IMPLICIT_SOLVERS, simulate
 
         if scenario.settings.solver in IMPLICIT_SOLVERS:  # no outcome integrals (see aot._solve_and_signals)
             traj, outcome = simulate(scenario.design, scenario.y0, scenario.ts, scenario.settings, progress=True), None

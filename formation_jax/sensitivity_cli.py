@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import json
-from pathlib import Path
 
 from .pipeline import write_folder
 

@@ -131,7 +131,6 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
 
 def write_table(ds, stem: Path) -> tuple[Path, Path]:
     """stem.csv and stem.nc, each written atomically."""
-    import io
 
     stem = Path(stem)
     df = ds.to_dataframe().reset_index().rename(columns={"scenario": "index"})
