@@ -12,7 +12,14 @@ import os
 # and exported (formation_jax.aot). Failures are not lost: every solve reports
 # diffrax's RESULTS and a success flag that also checks the state is finite. Set
 # EQX_ON_ERROR=raise before importing formation_jax (and equinox) to debug.
-os.environ.setdefault("EQX_ON_ERROR", "nan")
+if "EQX_ON_ERROR" not in os.environ:
+    os.environ["EQX_ON_ERROR"] = "nan"
+    import sys as _sys
+
+    if "equinox" in _sys.modules:  # imported before us: equinox read its default ("raise") already
+        import equinox._errors as _eqx_errors
+
+        _eqx_errors.EQX_ON_ERROR = "nan"
 
 import jax  # noqa: E402
 

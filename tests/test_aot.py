@@ -74,3 +74,17 @@ def test_solution_equals_the_jit_path():
     assert int(traj.num_steps) == int(ref.num_steps)
     obs = observations(sc.design, ref)
     np.testing.assert_array_equal(np.asarray(solved.observations.min_distance), np.asarray(obs.min_distance))
+
+
+@pytest.mark.parametrize("first", ["equinox", "diffrax"])
+def test_error_checks_return_nan_even_if_equinox_was_imported_first(first):
+    """An exported solve must hold no host callback (jax.export refuses them): equinox's
+    runtime errors are NaN under formation_jax unless EQX_ON_ERROR is set by the user,
+    also when equinox (or diffrax) was imported before formation_jax."""
+    env = {k: v for k, v in os.environ.items() if k != "EQX_ON_ERROR"}
+    code = f"import {first}; import formation_jax; import equinox._errors as e; print(e.EQX_ON_ERROR)"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300, check=True)
+    assert out.stdout.strip() == "nan"
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "EQX_ON_ERROR": "raise"}, capture_output=True,
+                         text=True, timeout=300, check=True)
+    assert out.stdout.strip() == "raise"

@@ -638,7 +638,7 @@ def test_pipeline_safety_metrics_equal_the_reduction_inside_solve_summary():
 
     sc = scenario_from_text(FAULTY_D1)
     traj = simulate.simulate(sc.design, sc.y0, sc.ts, sc.settings)
-    report = pipeline.safety_metrics(sc, traj)
+    report = pipeline.safety_metrics(sc, traj.ts, simulate.observations(sc.design, traj))
     opts = sc.options
     rs = eqx.filter_jit(simulate.solve_summary)(sc.design, sc.y0, sc.ts, sc.settings, opts["safety_distance"],
                                                 opts["coordination_threshold"])

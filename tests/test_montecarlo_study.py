@@ -175,6 +175,22 @@ def free_port():
         return s.getsockname()[1]
 
 
+def test_importing_the_package_does_not_start_the_xla_backend():
+    """jax.distributed.initialize must run before the backend starts; the CLI builds its
+    parser (importing every command's module) before a Monte Carlo study calls it."""
+    code = ("import importlib, pkgutil, formation_jax, jax._src.xla_bridge as xb\n"
+            "from formation_jax import cli; cli.build_parser()\n"
+            "bad = []\n"
+            "for m in pkgutil.walk_packages(formation_jax.__path__, 'formation_jax.'):\n"
+            "    importlib.import_module(m.name)\n"
+            "    bad += [m.name] if xb._backends and not bad else []\n"
+            "print(bad)\n")
+    out = subprocess.run([sys.executable, "-c", code], env=env_for_subprocess(), capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"
+
+
 @pytest.mark.slow
 def test_two_processes_give_the_same_table(reference, tmp_path):
     cfg, ref, _ = reference

@@ -61,6 +61,7 @@ from typing import Any, ClassVar
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..activation import Exponential
 from .. import checks
@@ -72,7 +73,7 @@ from ..schedules import Schedule
 from ..vessel import Vessel
 from .common import Design, quadratic_sum
 
-S2D = jnp.array([[0.0, -1.0], [1.0, 0.0]])
+S2D = np.array([[0.0, -1.0], [1.0, 0.0]])  # NumPy: importing must not start the XLA backend
 
 
 def desired_pose(zeta, l_i):
