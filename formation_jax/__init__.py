@@ -25,4 +25,15 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+# JAX's persistent compilation cache, for the library as for the CLI: every executable
+# (however small) is written under $FORMATION_JAX_CACHE (default ~/.cache/formation_jax/jax)
+# unless the user has chosen a cache directory already (jax config or
+# JAX_COMPILATION_CACHE_DIR). The exported solves (formation_jax.aot) live there too.
+if not jax.config.jax_compilation_cache_dir:
+    jax.config.update(
+        "jax_compilation_cache_dir",
+        os.environ.get("FORMATION_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "formation_jax", "jax")),
+    )
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
 __version__ = "0.1.0"

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -39,15 +38,6 @@ PROGRESS_HELP = (
     "draw a progress bar during each solve; the bar is a host callback, so such a solve is traced "
     "and compiled afresh instead of coming from the exported-solve cache (formation_jax.aot)"
 )
-
-
-def _enable_cache():
-    import jax
-
-    cache = os.environ.get("FORMATION_JAX_CACHE", str(Path.home() / ".cache" / "formation_jax" / "jax"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    # every executable, however small: the config edge's few small computations too
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def default_configs_dir() -> Path:
@@ -199,7 +189,6 @@ def cmd_montecarlo(args):
 
     from .experiments.montecarlo_study import montecarlo
 
-    _enable_cache()
     out = Path(args.out)
     ds = montecarlo(args.config, args.n, out, chunk=args.chunk, seed=args.seed, overrides=args.set,
                     progress=not args.quiet, worst=args.worst, worst_metric=args.worst_metric, report=not args.no_report)
@@ -215,7 +204,6 @@ def cmd_montecarlo(args):
 def cmd_sweep(args):
     from .experiments.sweep import sweep
 
-    _enable_cache()
     ds = sweep(args.config, args.grid, args.out, metric=args.metric, overrides=args.set, progress=not args.quiet)
     n, ok = ds.sizes["scenario"], int(ds["success"].values.sum())
     print(f"{n} grid points, {ok} solved, {n - ok} failed")
@@ -321,7 +309,6 @@ def main(argv=None):
     from .pipeline import SolveFailed
 
     args = build_parser().parse_args(argv)
-    _enable_cache()
     try:
         return args.fn(args)
     except ConfigError as e:

@@ -10,6 +10,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
 from .metrics import solver_stats, summarize
@@ -67,8 +69,15 @@ def safety_metrics(scenario, ts, obs) -> dict:
     """metrics.SafetySummary of a single run from its Observation series, by the same
     code (metrics.summarize) a batch runs inside its solve."""
     opts = scenario.options
-    s = summarize(ts, obs, scenario.design.faults, opts.get("safety_distance", 10.0), opts["coordination_threshold"])
+    s = _summarize_jit(jnp.asarray(ts, float), obs, scenario.design.faults,
+                       jnp.asarray(opts.get("safety_distance", 10.0), float),
+                       jnp.asarray(opts["coordination_threshold"], float))
     return s.as_dict()
+
+
+# metrics.summarize as one compiled call (persistently cached) rather than ~40 eager
+# operations, each traced and lowered again in every process
+_summarize_jit = eqx.filter_jit(summarize)
 
 
 def write_outputs(scenario, result: RunResult, outdir, plots: bool = True) -> list[str]:

@@ -1,9 +1,5 @@
 """Batched Monte Carlo: chunks + padding, batched == unbatched, failures isolated, several devices."""
 
-import os
-import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import jax
@@ -74,29 +70,5 @@ def test_perturbation_statistics():
     assert np.all(np.asarray(ys["nu"]) == 0)
 
 
-@pytest.mark.slow
-def test_two_devices_shard_the_batch(tmp_path):
-    """With two (emulated) CPU devices the chunks are sharded; results equal one device's."""
-    code = textwrap.dedent(
-        f"""
-        import jax, jax.numpy as jnp, numpy as np, equinox as eqx
-        from formation_jax.cases import load_scenario
-        from formation_jax.experiments.montecarlo import solve_batch, perturb_initial_states
-        from formation_jax.simulate import SolverSettings
-        assert len(jax.devices()) == 2, jax.devices()
-        sc = load_scenario({str(CONFIGS / 'design1_case1.toml')!r})
-        y0s = perturb_initial_states(sc.y0, 4, jax.random.PRNGKey(1), sigma_position=5.0, sigma_heading=0.1)
-        vary = lambda b, p: eqx.tree_at(lambda d: d.K_d, b, b.K_d * p)
-        ts = jnp.linspace(0.0, 30.0, 7)
-        s = SolverSettings(solver="Tsit5", rtol=1e-7, atol=1e-7, max_steps=4000)
-        a = solve_batch(sc.design, vary, jnp.ones(4), y0s, ts, s, chunk_size=4)
-        b = solve_batch(sc.design, vary, jnp.ones(4), y0s, ts, s, chunk_size=4, devices=jax.devices()[:1])
-        assert a.devices == 2 and b.devices == 1
-        np.testing.assert_allclose(a.final_state["eta"], b.final_state["eta"], rtol=1e-10)
-        print("OK", a.success.tolist())
-        """
-    )
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert "OK [True, True, True, True]" in out.stdout
+# Sharding over two devices: tests/test_montecarlo_study.py::test_two_devices_give_the_same_table
+# (the study runs this engine; its table equals the one-device table).
