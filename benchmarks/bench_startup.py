@@ -29,7 +29,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-CHAPTER3 = [f"configs/design{d}_case{c}.toml" for d, c in ((1, 1), (1, 2), (1, 3), (2, 1), (2, 2), (3, 1))]
+CHAPTER3 = [f"configs/design{d}_case{c}.toml" for d, c in ((1, 1), (1, 2), (1, 3), (2, 1), (3, 1), (3, 2))]
 
 PHASES = r"""
 import json, sys, time
