@@ -135,6 +135,13 @@ class AbstractFault(eqx.Module):
 
     @property
     def jump_times(self):
+        """The window edges as jump times of the step-size controller: a hard fault's
+        switches are discontinuities in t that a step must not straddle. A smooth fault
+        (logistic edges of finite sharpness) has none: its edges are left to the error
+        control, so that d metric / d start (end) is the derivative of the metric rather
+        than that of a step grid pinned to the edge (docs/sensitivity.md)."""
+        if self.smooth:
+            return jnp.zeros((0,))
         return jnp.stack([_jump(self.start), _jump(self.end)])
 
 

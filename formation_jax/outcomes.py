@@ -133,27 +133,78 @@ def _sample(design, t, x):
     return sync, _pair_distances(x["eta"]), jnp.max(limit)
 
 
-def augmented_field(design):
-    """The closed loop with the three integrands appended: d/dt acc = (z^T L1 z, q^T P q, |tau|^2)."""
+# The velocity leaves of the closed loop's state whose |.| enters the damping (B.3): the
+# real vessels' nu (plant and tracking laws) and, for Design 2, the virtual vessels' nu_v.
+VELOCITIES = ("nu", "nu_v")
+# The kink states are sign_eps(nu) times KINK_SCALE: the error control then holds each slope
+# to ~(atol + rtol) / KINK_SCALE. Measured on D2-1 over 30 s at rtol 1e-10 (docs/sensitivity.md):
+# 1 -> 2467 steps, 1e-3 -> 968 (forward and reverse on the same steps), 1e-5 -> 589 / 581
+# (the two modes' steps differ again; their gradients still agree to 1e-9); none: 276 / 288.
+KINK_SCALE = 1e-3
+
+
+def kink_indicator(nu, eps):
+    """sign_eps(x) = x / sqrt(x^2 + eps^2) = d/dx sqrt(x^2 + eps^2), elementwise: the slope
+    of the smooth |x| of (B.3), which turns from -1 to 1 within |x| < eps."""
+    return nu / jnp.sqrt(nu * nu + eps * eps)
+
+
+def _kink_rate(nu, nu_dot, eps):
+    """d/dt sign_eps(nu(t)) = eps^2 / (nu^2 + eps^2)^(3/2) nu_dot."""
+    return eps * eps * (nu * nu + eps * eps) ** -1.5 * nu_dot
+
+
+def augmented_field(design, kink_eps=0.0, decouple=False):
+    """The closed loop with the three integrands appended: d/dt acc = (z^T L1 z, q^T P q, |tau|^2);
+    with kink_eps > 0 also d/dt kink = d/dt sign_eps(nu) for every velocity leaf (`_solve`).
+    decouple=True: the integrands carry no derivative (the run path of implicit solvers,
+    `_solve`): the Jacobian the Newton iteration factors is block-diagonal, the closed
+    loop's block exactly the plain solve's and the identity on the accumulators."""
 
     def field(t, Y, args=None):
         control, tau, derivative, _ = closed_loop.step(design, t, Y["x"])
         sync, path = quadratic_errors(design, control.signals)
-        return {"x": derivative, "acc": jnp.stack([sync, path, jnp.sum(tau**2)])}
+        acc = jnp.stack([sync, path, jnp.sum(tau**2)])
+        out = {"x": derivative, "acc": jax.lax.stop_gradient(acc) if decouple else acc}
+        if kink_eps > 0:
+            out["kink"] = {k: KINK_SCALE * _kink_rate(Y["x"][k], derivative[k], kink_eps) for k in Y["kink"]}
+        return out
 
     return field
 
 
 def state_norm(err):
-    """The step-size controller's norm over the closed loop's own state only."""
-    return optx.rms_norm(err["x"])
+    """The step-size controller's norm over the closed loop's own state (and the kink
+    indicators, when present), never over the accumulators."""
+    return optx.rms_norm({k: v for k, v in err.items() if k != "acc"})
 
 
-def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False):
+def root_norm(diff):
+    """The implicit stages' Newton norm (optimistix's max_norm) over the closed loop's own
+    state only: the iteration stops when the vessels' stages have converged, as in a plain
+    solve, whatever the accumulators' stages do."""
+    return optx.max_norm({k: v for k, v in diff.items() if k != "acc"})
+
+
+def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, kink_eps=0.0, decouple=False):
+    """kink_eps > 0: the slopes sign_eps(nu) of the smooth |nu| (`kink_indicator`) are
+    integrated as extra states and enter the step-size controller's error norm, so the steps
+    resolve every passage of a velocity through |nu| < eps. The primal barely notices those
+    passages (the damping force is continuous and small there), but the tangent and adjoint
+    equations do: their Jacobian holds sign_eps(nu), which jumps from -1 to 1 there
+    (docs/sensitivity.md, "Design 2").
+
+    decouple=True (the run path with an implicit solver, `trajectory_and_outcomes`): the
+    accumulators leave the Newton iteration alone -- their integrands carry no derivative
+    (so the Jacobian is block-diagonal) and the Newton norm ignores them (`root_norm`) --
+    and the steps are those of the plain solve (docs/sensitivity.md). Not for gradients:
+    the accumulators would then have no derivative with respect to the state."""
     from .simulate import _diffeqsolve
 
     ts = jnp.asarray(ts, dtype=float)
     Y0 = {"x": y0, "acc": jnp.zeros(3, dtype=ts.dtype)}
+    if kink_eps > 0:
+        Y0["kink"] = {k: KINK_SCALE * kink_indicator(jnp.asarray(y0[k]), kink_eps) for k in VELOCITIES if k in y0}
 
     def at_ts(t, Y, args):
         s = _sample(design, t, Y["x"])
@@ -165,7 +216,8 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False):
 
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=at_ts), diffrax.SubSaveAt(t1=True, fn=at_end)])
     sol = _diffeqsolve(design, Y0, ts, settings, None, saveat, progress=progress, adjoint=adjoint,
-                       vector_field=augmented_field(design), norm=state_norm)
+                       vector_field=augmented_field(design, kink_eps, decouple), norm=state_norm,
+                       root_norm=root_norm if decouple else None)
     ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
     acc, sync_T, path_T = acc[-1], sync_T[-1], path_T[-1]
     w = after_first_fault(design.faults, ts)
@@ -191,10 +243,11 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False):
     return out, xs, sol
 
 
-def solve_outcomes(design, y0, ts, settings, adjoint=None) -> Outcomes:
+def solve_outcomes(design, y0, ts, settings, adjoint=None, kink_eps=0.0) -> Outcomes:
     """The Outcomes of one solve, nothing of the trajectory kept. Pure: jit, vmap, grad,
-    jacfwd (with adjoint=diffrax.ForwardMode()) pass through it."""
-    return _solve(design, y0, ts, settings, adjoint, False)[0]
+    jacfwd (with adjoint=diffrax.ForwardMode()) pass through it. kink_eps > 0: the steps
+    also resolve the smooth |nu| of (B.3) (`_solve`; the gradient path uses it)."""
+    return _solve(design, y0, ts, settings, adjoint, False, kink_eps=kink_eps)[0]
 
 
 def simulate_outcomes(design, y0, ts, settings, progress: bool = False):
@@ -212,9 +265,10 @@ def simulate_outcomes(design, y0, ts, settings, progress: bool = False):
 def trajectory_and_outcomes(design, y0, ts, settings, progress=False):
     """(simulate.Trajectory, Outcomes) of one solve. Pure; `simulate_outcomes` jits it and
     `aot` exports it."""
-    from .simulate import Trajectory, _all_finite
+    from .simulate import IMPLICIT_SOLVERS, Trajectory, _all_finite
 
-    out, xs, sol = _solve(design, y0, ts, settings, None, True, progress)
+    implicit = settings.solver in IMPLICIT_SOLVERS
+    out, xs, sol = _solve(design, y0, ts, settings, None, True, progress, decouple=implicit)
     ts = jnp.asarray(ts, dtype=float)
     traj = Trajectory(
         ts=ts,

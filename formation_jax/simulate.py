@@ -45,12 +45,16 @@ class SolverSettings(eqx.Module):
     root_finder: str = eqx.field(static=True, default="Chord")
     root_find_max_steps: int = eqx.field(static=True, default=10)
 
-    def make_solver(self):
+    def make_solver(self, root_norm=None):
+        """`root_norm`: the norm of the implicit stages' root finder over the scaled Newton
+        step (default optimistix's max_norm over the whole state)."""
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         cls = getattr(diffrax, self.solver)
         if self.solver in IMPLICIT_SOLVERS:
             tol = dict(rtol=self.newton_rtol, atol=self.newton_atol)
+            if root_norm is not None:
+                tol["norm"] = root_norm
             if self.root_finder == "Chord":
                 rf = optx.Chord(**tol)
             elif self.root_finder == "VeryChord":
@@ -104,17 +108,19 @@ class RunSummary(eqx.Module):
     summary: Any  # metrics.SafetySummary
 
 
-def _diffeqsolve(design, y0, ts, settings, t0, saveat, progress=False, adjoint=None, vector_field=None, norm=None):
+def _diffeqsolve(design, y0, ts, settings, t0, saveat, progress=False, adjoint=None, vector_field=None, norm=None,
+                 root_norm=None):
     """One diffeqsolve of the closed loop; `vector_field` and `norm` (of the step-size
     controller's scaled error) replace the design's own for an augmented state
-    (outcomes.py: accumulators appended to the state, left out of the error norm)."""
+    (outcomes.py: accumulators appended to the state, left out of the error norm);
+    `root_norm` likewise for the implicit stages' Newton iteration."""
     ts = jnp.asarray(ts, dtype=float)
     t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
     dt0 = settings.fixed_step if settings.fixed_step is not None else settings.dt0
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
     return diffrax.diffeqsolve(
         diffrax.ODETerm(design.vector_field if vector_field is None else vector_field),
-        settings.make_solver(),
+        settings.make_solver(root_norm),
         t0,
         ts[-1],
         dt0,

@@ -59,10 +59,13 @@ CASES = {
 }
 # central-difference steps: relative to the value, or absolute where the value is 0 or an angle
 FD_STEP = {"initial.eta[0][2]": 1e-4, "disturbance.b[0]": 100.0}
-# Design 2's metric is noisy at 4e-9 relative (the adaptive steps change with b_N; measured:
-# central differences over 30 s at rtol 1e-10 give 0.0071077, 0.0070713, 0.0070723, 0.0070730
-# for h = 10, 100, 1000, 5000 N): the step must be large against that noise.
-FD_STEP_DESIGN = {("design2", "disturbance.b[0]"): 5000.0}
+# Design 2: b_N = -1e5 N; with the kinks of the smooth |nu| resolved (outcomes._solve) its
+# metric is smooth to ~1e-12 relative, and h = 1000 N (1 %) has negligible truncation
+# (measured over 30 s: h = 1000 N gives 7.0726659e-3, the gradient 7.0726665e-3; h = 5000 N
+# is 6e-6 off by truncation).
+FD_STEP_DESIGN = {("design2", "disturbance.b[0]"): 1000.0}
+# The cheap variants of the default suite: the same cases over a short horizon.
+SHORT = {"design1": 10.0, "design2": 10.0, "design3": 2.0}
 
 
 def _fd(pb, f, path):
@@ -74,28 +77,37 @@ def _fd(pb, f, path):
     return (hi - lo) / (2 * h)
 
 
-# Measured in this session (docs/sensitivity.md, "Test status"): Designs 1 and 3 pass both
-# tests. Design 2 does not yet: its metric is noisy at ~4e-9 relative in the parameters
-# (the adaptive steps change with them), so central differences need large steps, and
-# the gradients of the discretized solve are not converged at rtol 1e-10: d/d b_N is
-# 0.0070731 (forward) vs 0.0070715 (reverse) vs 0.0070730 (differences, h = 5000 N), and
-# d/d K_dv[2] 1.5323e-4 (forward) vs 1.5305e-4 (differences, h = 1e3). Marked, not loosened.
-_OPEN = {
-    "design2": "gradients not converged at rtol 1e-10: forward/reverse/differences differ by 1e-4..1e-3 (measured); open",
-}
-PARAMS = [pytest.param(n, marks=pytest.mark.xfail(reason=_OPEN[n], strict=False)) if n in _OPEN else n
-          for n in sorted(CASES)]
-
-
-@pytest.fixture(scope="module", params=PARAMS)
-def solved(request):
-    name = request.param
-    cfg, t1, wrt, st = CASES[name]
+def _solve_case(name, t1):
+    cfg, _, wrt, st = CASES[name]
     res = {m: sensitivity(CONFIGS / cfg, "sync_energy", wrt, mode=m, t_final=t1, settings=st) for m in ("forward", "reverse")}
     pb = problem(CONFIGS / cfg, "sync_energy", wrt, t_final=t1, settings=st)
     f = metric_value(pb)
     fd = {p: _fd(pb, f, p) for p in wrt}
     return name, res, fd
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def solved(request):
+    return _solve_case(request.param, CASES[request.param][1])
+
+
+def _check(name, res, fd, rel_fd=1e-4, rel_modes=1e-6):
+    for mode, r in res.items():
+        assert r.mode == mode and r.differentiable and not r.warnings
+        for path, g in r.gradient.items():
+            assert np.shape(g) == ()
+            assert abs(float(g) - fd[path]) <= rel_fd * abs(fd[path]), (name, mode, path, float(g), fd[path])
+    f, r = res["forward"], res["reverse"]
+    # the two modes differentiate the same discretization (the same steps: outcomes._solve)
+    assert f.value == pytest.approx(r.value, rel=1e-10)
+    for path in f.gradient:
+        assert float(f.gradient[path]) == pytest.approx(float(r.gradient[path]), rel=rel_modes), (name, path)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_short_horizon_gradients_forward_reverse_and_differences_agree(name):
+    """The cheap variant of the two heavy tests below: each design over a few seconds."""
+    _check(*_solve_case(name, SHORT[name]))
 
 
 @pytest.mark.slow
@@ -114,8 +126,9 @@ def test_sync_energy_gradients_match_central_differences_in_both_modes(solved):
 def test_forward_mode_equals_reverse_mode(solved):
     name, res, _ = solved
     f, r = res["forward"], res["reverse"]
-    # two compiled programs: their values agree to the solver's noise (Design 2: 6.7e-9 measured)
-    assert f.value == pytest.approx(r.value, rel=1e-8)
+    # two compiled programs on the same steps (the kinks of the smooth |nu| resolved by the error
+    # control, outcomes._solve): before, Design 2's two modes took 288 and 276 steps over 30 s
+    assert f.value == pytest.approx(r.value, rel=1e-10)
     for path in f.gradient:
         assert float(f.gradient[path]) == pytest.approx(float(r.gradient[path]), rel=1e-6), (name, path)
         # elasticity = x dJ/dx / J by definition

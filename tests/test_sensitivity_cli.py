@@ -38,21 +38,22 @@ sharpness = 2.0
 @pytest.mark.slow
 @pytest.mark.heavy
 def test_post_blackout_peak_gradient_matches_central_differences():
-    """d peak_formation_error_smooth / d a_k through a smooth blackout of vessel 1."""
+    """d peak_formation_error_smooth / d a_k and d / d start through a smooth blackout of vessel 1."""
     sc = with_fault(SMOOTH_BLACKOUT)
     wrt = ["gains.potential.a", "faults[0].start"]
     res = sensitivity(sc, "peak_formation_error_smooth", wrt, mode="reverse", t_final=40.0, settings=SET)
-    assert res.differentiable
-    assert [w for w in res.warnings if "faults[0].start" in w and "jump times" in w] == res.warnings != []
+    assert res.differentiable and res.warnings == []
     pb = problem(sc, "peak_formation_error_smooth", wrt, t_final=40.0, settings=SET)
     f = metric_value(pb)
     v0 = pb.values()
-    # the gain; d/d faults[0].start is not checked: the window edges are jump times of the
-    # step-size controller, and the measured derivative differs from differences by 1.3 %
-    for path, h in (("gains.potential.a", 0.3),):
+    # a smooth fault's edges are no jump times (faults.AbstractFault.jump_times), so d/d start
+    # is the derivative of the metric. Measured (40 s, rtol 1e-10): d/d start -2.7941842 (reverse
+    # and forward) vs -2.7941841 by differences with h = 1e-3 s (6e-8; h = 1e-2 s: 4e-6 by
+    # truncation); before, with the edges as jump times, -2.8299 (1.3 % off). d/d a_k: 1.1e-7.
+    for path, h, rel in (("gains.potential.a", 0.3, 1e-6), ("faults[0].start", 1e-3, 1e-6)):
         x = float(v0[path])
         fd = (float(f({**v0, path: jnp.asarray(x + h)})) - float(f({**v0, path: jnp.asarray(x - h)}))) / (2 * h)
-        assert float(res.gradient[path]) == pytest.approx(fd, rel=1e-4), path
+        assert float(res.gradient[path]) == pytest.approx(fd, rel=rel), path
     assert float(res.gradient["gains.potential.a"]) != 0.0
 
 

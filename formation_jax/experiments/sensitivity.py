@@ -99,6 +99,7 @@ class Problem:
     settings: SolverSettings
     eps: float
     base: object = None  # the design with the smooth damping
+    kink_eps: float = 0.0  # > 0: the steps resolve the smooth |nu| (outcomes._solve)
 
     @property
     def n_scalars(self):
@@ -114,7 +115,7 @@ def _load(config):
     return config if isinstance(config, Scenario) else load_scenario(config)
 
 
-def problem(config, metric, wrt, t_final=None, settings=None, eps=ABS_EPS) -> Problem:
+def problem(config, metric, wrt, t_final=None, settings=None, eps=ABS_EPS, resolve_kinks=True) -> Problem:
     """Validate the metric and the paths (ConfigError naming what is valid) and set up."""
     sc = _load(config)
     if metric not in O.NAMES:
@@ -132,7 +133,7 @@ def problem(config, metric, wrt, t_final=None, settings=None, eps=ABS_EPS) -> Pr
         ts = np.linspace(ts[0], t_final, int(round((t_final - ts[0]) / dt)) + 1)
     st = gradient_settings(sc.settings) if settings is None else settings
     base = O.smooth_damping(sc.design, eps) if eps > 0 else sc.design
-    return Problem(sc, metric, params, ts, st, eps, base)
+    return Problem(sc, metric, params, ts, st, eps, base, eps if resolve_kinks else 0.0)
 
 
 def gradient_settings(settings: SolverSettings) -> SolverSettings:
@@ -155,7 +156,7 @@ def _metric_fn(pb: Problem, adjoint):
         d, y0 = apply(pb.scenario, values, pb.params, design=pb.base)
         if offset is not None:
             y0 = jax.tree_util.tree_map(lambda a, b: a + b, y0, offset)
-        out = O.solve_outcomes(d, y0, jnp.asarray(pb.ts), pb.settings, adjoint=adjoint)
+        out = O.solve_outcomes(d, y0, jnp.asarray(pb.ts), pb.settings, adjoint=adjoint, kink_eps=pb.kink_eps)
         return getattr(out, pb.metric), out
 
     return J
@@ -295,10 +296,6 @@ def _warnings(pb: Problem, hard_limit_any: bool):
             w.append(f"d {pb.metric} / d {path}: {p.note}; the fault's switch time enters only through the smooth variant "
                      "(set smooth = true in that [[faults]] table)")
             nondiff = True
-        elif path.rsplit(".", 1)[-1] in ("start", "end"):
-            w.append(f"d {pb.metric} / d {path}: the fault's window edges are jump times of the step-size controller, "
-                     "so this derivative includes the motion of the step boundaries (measured 1.3 % off central "
-                     "differences, docs/sensitivity.md)")
     if pb.metric == "peak_formation_error_smooth":
         first = [f for f in pb.base.faults.items if not f.smooth]
         if first:
