@@ -41,7 +41,7 @@ import numpy as np
 
 from .closed_loop import Observation
 from .outcomes import Outcomes, trajectory_and_outcomes
-from .simulate import IMPLICIT_SOLVERS, SolverSettings, Trajectory, solve
+from .simulate import SolverSettings, Trajectory
 
 _VERSIONED = ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "lineax")
 
@@ -79,21 +79,15 @@ def _key(name: str, treedef, leaves, settings: SolverSettings) -> str:
 
 
 def _solve_and_signals(design, y0, ts, settings):
-    if settings.solver in IMPLICIT_SOLVERS:
-        # the outcome integrals as extra states slow the implicit stages' root finding
-        # down by orders of magnitude (Design 3): a plain solve, no outcome metrics
-        traj, outcomes = solve(design, y0, ts, settings), None
-    else:
-        traj, outcomes = trajectory_and_outcomes(design, y0, ts, settings)
+    # implicit solvers too: their Newton iteration runs on the closed loop's state alone
+    # (outcomes.StatesApart), so the outcome integrals leave the steps unchanged
+    traj, outcomes = trajectory_and_outcomes(design, y0, ts, settings)
     sig = jax.vmap(design.evaluate)(traj.ts, traj.ys)
     sig.pop("derivative", None)
     obs = jax.vmap(design.observe)(traj.ts, traj.ys)
     stats = (traj.num_steps, traj.num_accepted_steps, traj.num_rejected_steps, traj.result_code, traj.success)
     # plain dicts and tuples only: the exported function's output tree must serialize
-    out = {"ys": traj.ys, "stats": stats, "signals": sig, "observations": _fields(obs)}
-    if outcomes is not None:
-        out["outcomes"] = _fields(outcomes)
-    return out
+    return {"ys": traj.ys, "stats": stats, "signals": sig, "observations": _fields(obs), "outcomes": _fields(outcomes)}
 
 
 def _fields(module) -> dict:
@@ -107,7 +101,7 @@ class Solved:
     trajectory: Trajectory
     signals: dict
     observations: Observation
-    outcomes: Outcomes | None  # None for implicit solvers
+    outcomes: Outcomes
     from_cache: bool
 
 
@@ -168,5 +162,5 @@ def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(
         success=ok,
         wall_time=wall,
     )
-    outcomes = Outcomes(**out["outcomes"]) if "outcomes" in out else None
+    outcomes = Outcomes(**out["outcomes"])
     return Solved(traj, out["signals"], Observation(**out["observations"]), outcomes, hit)

@@ -154,18 +154,14 @@ def _kink_rate(nu, nu_dot, eps):
     return eps * eps * (nu * nu + eps * eps) ** -1.5 * nu_dot
 
 
-def augmented_field(design, kink_eps=0.0, decouple=False):
+def augmented_field(design, kink_eps=0.0):
     """The closed loop with the three integrands appended: d/dt acc = (z^T L1 z, q^T P q, |tau|^2);
-    with kink_eps > 0 also d/dt kink = d/dt sign_eps(nu) for every velocity leaf (`_solve`).
-    decouple=True: the integrands carry no derivative (the run path of implicit solvers,
-    `_solve`): the Jacobian the Newton iteration factors is block-diagonal, the closed
-    loop's block exactly the plain solve's and the identity on the accumulators."""
+    with kink_eps > 0 also d/dt kink = d/dt sign_eps(nu) for every velocity leaf (`_solve`)."""
 
     def field(t, Y, args=None):
         control, tau, derivative, _ = closed_loop.step(design, t, Y["x"])
         sync, path = quadratic_errors(design, control.signals)
-        acc = jnp.stack([sync, path, jnp.sum(tau**2)])
-        out = {"x": derivative, "acc": jax.lax.stop_gradient(acc) if decouple else acc}
+        out = {"x": derivative, "acc": jnp.stack([sync, path, jnp.sum(tau**2)])}
         if kink_eps > 0:
             out["kink"] = {k: KINK_SCALE * _kink_rate(Y["x"][k], derivative[k], kink_eps) for k in Y["kink"]}
         return out
@@ -179,11 +175,55 @@ def state_norm(err):
     return optx.rms_norm({k: v for k, v in err.items() if k != "acc"})
 
 
-def root_norm(diff):
-    """The implicit stages' Newton norm (optimistix's max_norm) over the closed loop's own
-    state only: the iteration stops when the vessels' stages have converged, as in a plain
-    solve, whatever the accumulators' stages do."""
-    return optx.max_norm({k: v for k, v in diff.items() if k != "acc"})
+class StatesApart(optx.AbstractRootFinder):
+    """The root finder of an implicit stage for the closed loop's state "x" alone; the other
+    parts of the state (the accumulators) are solved for afterwards, exactly.
+
+    The stage relation is F(f) = f - vf(y_partial + h a f) (diffrax). The accumulators'
+    rates depend on "x" only and nothing depends on them, so F_x is a function of f_x and
+    F_acc = f_acc - g(f_x): Newton on f_x with `inner` is the plain solve's iteration (the
+    same Jacobian, the same convergence test), and f_acc = f_acc - F_acc(f) is the exact
+    root once f_x is known (one more evaluation of the field per stage). Left in one
+    Newton iteration, the accumulators stalled Kvaerno5 on D3-1: optimistix's Cauchy
+    termination asks |F| < atol in f-space (rtol does not scale it), and F_acc is in units
+    of the integrands (|tau|^2 ~ 1e12 N^2), so the iteration never terminated as converged
+    and the step was rejected (D3-1: 33811 steps, 15038 rejected, over the first 100 s; the
+    plain solve takes 436 for all 1200 s)."""
+
+    inner: optx.AbstractRootFinder
+    rtol: float
+    atol: float
+    norm: object
+
+    @staticmethod
+    def _x(fn, y):
+        def fx(yx, args):
+            out, aux = fn({**y, "x": yx}, args)
+            return out["x"], aux
+
+        return fx
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        return self.inner.init(self._x(fn, y), y["x"], args, options, f_struct["x"], aux_struct, tags)
+
+    def step(self, fn, y, args, options, state, tags):
+        yx, state, aux = self.inner.step(self._x(fn, y), y["x"], args, options, state, tags)
+        return {**y, "x": yx}, state, aux
+
+    def terminate(self, fn, y, args, options, state, tags):
+        return self.inner.terminate(self._x(fn, y), y["x"], args, options, state, tags)
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        yx, aux, stats = self.inner.postprocess(self._x(fn, y), y["x"], aux, args, options, state, tags, result)
+        y = {**y, "x": yx}
+        F, _ = fn(y, args)
+        return {k: (v if k == "x" else jax.tree_util.tree_map(lambda a, b: a - b, v, F[k])) for k, v in y.items()}, aux, stats
+
+
+def states_apart(solver):
+    """The implicit `solver` (diffrax Kvaerno*) with its root finder wrapped in StatesApart."""
+    rf = solver.root_finder
+    return eqx.tree_at(lambda s: s.root_finder, solver, StatesApart(rf, rf.rtol, rf.atol, rf.norm))
 
 
 def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, kink_eps=0.0, decouple=False):
@@ -195,10 +235,9 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     (docs/sensitivity.md, "Design 2").
 
     decouple=True (the run path with an implicit solver, `trajectory_and_outcomes`): the
-    accumulators leave the Newton iteration alone -- their integrands carry no derivative
-    (so the Jacobian is block-diagonal) and the Newton norm ignores them (`root_norm`) --
-    and the steps are those of the plain solve (docs/sensitivity.md). Not for gradients:
-    the accumulators would then have no derivative with respect to the state."""
+    implicit stages' Newton iteration runs on the closed loop's state alone and the
+    accumulators' stages are solved for after it (`StatesApart`), so the steps are those of
+    the plain solve (docs/sensitivity.md)."""
     from .simulate import _diffeqsolve
 
     ts = jnp.asarray(ts, dtype=float)
@@ -216,8 +255,8 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
 
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=at_ts), diffrax.SubSaveAt(t1=True, fn=at_end)])
     sol = _diffeqsolve(design, Y0, ts, settings, None, saveat, progress=progress, adjoint=adjoint,
-                       vector_field=augmented_field(design, kink_eps, decouple), norm=state_norm,
-                       root_norm=root_norm if decouple else None)
+                       vector_field=augmented_field(design, kink_eps), norm=state_norm,
+                       wrap_solver=states_apart if decouple else None)
     ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
     acc, sync_T, path_T = acc[-1], sync_T[-1], path_T[-1]
     w = after_first_fault(design.faults, ts)

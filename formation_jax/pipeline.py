@@ -36,12 +36,8 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
     """
     if progress:  # a progress bar is a host callback: the ordinary jit path
         from .outcomes import simulate_outcomes
-        from .simulate import IMPLICIT_SOLVERS, simulate
 
-        if scenario.settings.solver in IMPLICIT_SOLVERS:  # no outcome integrals (see aot._solve_and_signals)
-            traj, outcome = simulate(scenario.design, scenario.y0, scenario.ts, scenario.settings, progress=True), None
-        else:
-            traj, outcome = simulate_outcomes(scenario.design, scenario.y0, scenario.ts, scenario.settings, True)
+        traj, outcome = simulate_outcomes(scenario.design, scenario.y0, scenario.ts, scenario.settings, True)
         sig = obs = None
     else:  # solve, signals, observations, outcomes exported once per scenario structure, cached on disk (aot.py)
         from .aot import solve_and_signals
@@ -56,8 +52,7 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
     ds = to_dataset(scenario, traj, sig)
     m = scenario.module.metrics(scenario, ds)
     m.update(safety_metrics(scenario, traj.ts, obs))
-    if outcome is not None:
-        m.update(outcome.as_dict())
+    m.update(outcome.as_dict())
     m["solver"] = solver_stats(traj, scenario.settings)
     ds.attrs["metrics"] = json.dumps(m)
     return RunResult(ds, m, traj)

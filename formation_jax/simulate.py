@@ -45,16 +45,12 @@ class SolverSettings(eqx.Module):
     root_finder: str = eqx.field(static=True, default="Chord")
     root_find_max_steps: int = eqx.field(static=True, default=10)
 
-    def make_solver(self, root_norm=None):
-        """`root_norm`: the norm of the implicit stages' root finder over the scaled Newton
-        step (default optimistix's max_norm over the whole state)."""
+    def make_solver(self):
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         cls = getattr(diffrax, self.solver)
         if self.solver in IMPLICIT_SOLVERS:
             tol = dict(rtol=self.newton_rtol, atol=self.newton_atol)
-            if root_norm is not None:
-                tol["norm"] = root_norm
             if self.root_finder == "Chord":
                 rf = optx.Chord(**tol)
             elif self.root_finder == "VeryChord":
@@ -109,18 +105,18 @@ class RunSummary(eqx.Module):
 
 
 def _diffeqsolve(design, y0, ts, settings, t0, saveat, progress=False, adjoint=None, vector_field=None, norm=None,
-                 root_norm=None):
+                 wrap_solver=None):
     """One diffeqsolve of the closed loop; `vector_field` and `norm` (of the step-size
     controller's scaled error) replace the design's own for an augmented state
     (outcomes.py: accumulators appended to the state, left out of the error norm);
-    `root_norm` likewise for the implicit stages' Newton iteration."""
+    `wrap_solver(solver)` adapts the solver to it (outcomes.states_apart)."""
     ts = jnp.asarray(ts, dtype=float)
     t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
     dt0 = settings.fixed_step if settings.fixed_step is not None else settings.dt0
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
     return diffrax.diffeqsolve(
         diffrax.ODETerm(design.vector_field if vector_field is None else vector_field),
-        settings.make_solver(root_norm),
+        settings.make_solver() if wrap_solver is None else wrap_solver(settings.make_solver()),
         t0,
         ts[-1],
         dt0,
