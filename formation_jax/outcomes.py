@@ -10,7 +10,10 @@ so the trajectory, are the same as without them, and the integrals are exact
 quadratures of the solver's order on those steps (not trapezoids over the
 output times). The peaks are reductions over the output times, through
 diffrax's SaveAt(fn=...), and the terminal errors are evaluated at t1. Nothing
-of the trajectory is stored for a gradient.
+of the trajectory is stored for a gradient. On the gradient path (kink_eps > 0) the
+slopes of the smooth |nu| are extra states inside the error norm (`_solve`); with an
+implicit solver the run path solves the accumulators' stages apart from the Newton
+iteration (`StatesApart`), so its steps are the plain solve's.
 
     sync_energy                  int_0^T z^T L1 z dt  (z of (3.12), all links stacked; Design 2: the
                                  virtual vessels' z, its L1; Design 3: z_1^T L z_1 (3.148))

@@ -19,7 +19,12 @@ every gradient entry across them (mean, std, quantiles); `value` and
 The gradient remedy (docs/sensitivity.md): the damping |u|, |v|, |r| of (B.3)
 is replaced by sqrt(x^2 + eps^2), eps = ABS_EPS, in the plant and in the
 controllers' models alike, for the value and the gradient (they are of the
-same function, which finite differences of `metric_value` reproduce).
+same function, which finite differences of `metric_value` reproduce); and the slopes
+sign_eps(nu) of that smooth |x| are integrated as states inside the step-size
+controller's norm (outcomes._solve, kink_eps = eps), so that the steps resolve each
+passage of a velocity through zero, which the tangent and adjoint equations need
+(without it Design 2's gradients were off by 1e-5..1e-4 and the two modes took different
+steps; docs/sensitivity.md, "Design 2"). `problem(..., resolve_kinks=False)` leaves it out.
 
 `tune` minimizes the mean metric over a training batch with optax (Adam) in
 the parameters' unconstrained coordinates (parameters.to_free), and reports it
