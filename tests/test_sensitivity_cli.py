@@ -183,10 +183,25 @@ def test_run_writes_the_outcome_metrics_from_the_same_solve():
     zLz = np.einsum("ti,ij,tj->t", z, np.asarray(sc.design.L1), z)
     q = ds.q.values
     qPq = np.einsum("ti,ij,tj->t", q, np.asarray(sc.design.P), q)
-    # exact quadratures on the solver's steps vs trapezoids on the 1 s output grid
-    assert m["sync_energy"] == pytest.approx(np.trapezoid(zLz, t), rel=1e-4)
-    assert m["path_energy"] == pytest.approx(np.trapezoid(qPq, t), rel=1e-4)
-    assert m["control_energy"] == pytest.approx(m["control_effort"], rel=1e-3)
+    # quadratures on the solver's steps vs trapezoids: on the 1 s output grid path_energy's
+    # trapezoid is 2.5e-4 off (q moves fast early on); on a 0.01 s grid the trapezoids agree
+    # to 2.5e-8 (path) and 2.3e-10 (sync), converging like h^2 (measured: 2.5e-4, 2.5e-6,
+    # 2.5e-8 for h = 1, 0.1, 0.01 s)
+    from formation_jax.simulate import signals
+
+    fine = np.arange(0.0, 50.0 + 0.005, 0.01)
+    sig = signals(sc.design, simulate(sc.design, sc.y0, fine, sc.settings))
+    zf = np.asarray(sig["z"]).reshape(len(fine), -1)
+    qf = np.asarray(sig["q"])
+    assert m["sync_energy"] == pytest.approx(np.trapezoid(np.einsum("ti,ij,tj->t", zf, np.asarray(sc.design.L1), zf), fine),
+                                             rel=1e-6)
+    assert m["path_energy"] == pytest.approx(np.trapezoid(np.einsum("ti,ij,tj->t", qf, np.asarray(sc.design.P), qf), fine),
+                                             rel=1e-6)
+    # control_effort is the trapezoid of the same integrand on the 1 s output grid (1.6e-3 off
+    # here); on the 0.01 s grid:
+    assert m["control_energy"] == pytest.approx(m["control_effort"], rel=1e-2)
+    tau = np.asarray(sig["tau"]).reshape(len(fine), -1)
+    assert m["control_energy"] == pytest.approx(np.trapezoid(np.sum(tau**2, axis=1), fine), rel=1e-6)
     assert m["terminal_sync_error"] == pytest.approx(zLz[-1], rel=1e-10)
     assert m["terminal_path_error"] == pytest.approx(qPq[-1], rel=1e-10)
     # the smooth peak never exceeds the max, the smooth minimum never undercuts the min
