@@ -10,7 +10,10 @@ so the trajectory, are the same as without them, and the integrals are exact
 quadratures of the solver's order on those steps (not trapezoids over the
 output times). The peaks are reductions over the output times, through
 diffrax's SaveAt(fn=...), and the terminal errors are evaluated at t1. Nothing
-of the trajectory is stored for a gradient.
+of the trajectory is stored for a gradient. On the gradient path (kink_eps > 0) the
+slopes of the smooth |nu| are extra states inside the error norm (`_solve`); with an
+implicit solver the run path solves the accumulators' stages apart from the Newton
+iteration (`StatesApart`), so its steps are the plain solve's.
 
     sync_energy                  int_0^T z^T L1 z dt  (z of (3.12), all links stacked; Design 2: the
                                  virtual vessels' z, its L1; Design 3: z_1^T L z_1 (3.148))
@@ -133,27 +136,117 @@ def _sample(design, t, x):
     return sync, _pair_distances(x["eta"]), jnp.max(limit)
 
 
-def augmented_field(design):
-    """The closed loop with the three integrands appended: d/dt acc = (z^T L1 z, q^T P q, |tau|^2)."""
+# The velocity leaves of the closed loop's state whose |.| enters the damping (B.3): the
+# real vessels' nu (plant and tracking laws) and, for Design 2, the virtual vessels' nu_v.
+VELOCITIES = ("nu", "nu_v")
+# The kink states are sign_eps(nu) times KINK_SCALE: the error control then holds each slope
+# to ~(atol + rtol) / KINK_SCALE. Measured on D2-1 over 30 s at rtol 1e-10 (docs/sensitivity.md):
+# 1 -> 2467 steps, 1e-3 -> 968 (forward and reverse on the same steps), 1e-5 -> 589 / 581
+# (the two modes' steps differ again; their gradients still agree to 1e-9); none: 276 / 288.
+KINK_SCALE = 1e-3
+
+
+def kink_indicator(nu, eps):
+    """sign_eps(x) = x / sqrt(x^2 + eps^2) = d/dx sqrt(x^2 + eps^2), elementwise: the slope
+    of the smooth |x| of (B.3), which turns from -1 to 1 within |x| < eps."""
+    return nu / jnp.sqrt(nu * nu + eps * eps)
+
+
+def _kink_rate(nu, nu_dot, eps):
+    """d/dt sign_eps(nu(t)) = eps^2 / (nu^2 + eps^2)^(3/2) nu_dot."""
+    return eps * eps * (nu * nu + eps * eps) ** -1.5 * nu_dot
+
+
+def augmented_field(design, kink_eps=0.0):
+    """The closed loop with the three integrands appended: d/dt acc = (z^T L1 z, q^T P q, |tau|^2);
+    with kink_eps > 0 also d/dt kink = d/dt sign_eps(nu) for every velocity leaf (`_solve`)."""
 
     def field(t, Y, args=None):
         control, tau, derivative, _ = closed_loop.step(design, t, Y["x"])
         sync, path = quadratic_errors(design, control.signals)
-        return {"x": derivative, "acc": jnp.stack([sync, path, jnp.sum(tau**2)])}
+        out = {"x": derivative, "acc": jnp.stack([sync, path, jnp.sum(tau**2)])}
+        if kink_eps > 0:
+            out["kink"] = {k: KINK_SCALE * _kink_rate(Y["x"][k], derivative[k], kink_eps) for k in Y["kink"]}
+        return out
 
     return field
 
 
 def state_norm(err):
-    """The step-size controller's norm over the closed loop's own state only."""
-    return optx.rms_norm(err["x"])
+    """The step-size controller's norm over the closed loop's own state (and the kink
+    indicators, when present), never over the accumulators."""
+    return optx.rms_norm({k: v for k, v in err.items() if k != "acc"})
 
 
-def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False):
+class StatesApart(optx.AbstractRootFinder):
+    """The root finder of an implicit stage for the closed loop's state "x" alone; the other
+    parts of the state (the accumulators) are solved for afterwards, exactly.
+
+    The stage relation is F(f) = f - vf(y_partial + h a f) (diffrax). The accumulators'
+    rates depend on "x" only and nothing depends on them, so F_x is a function of f_x and
+    F_acc = f_acc - g(f_x): Newton on f_x with `inner` is the plain solve's iteration (the
+    same Jacobian, the same convergence test), and f_acc = f_acc - F_acc(f) is the exact
+    root once f_x is known (one more evaluation of the field per stage). Left in one
+    Newton iteration, the accumulators stalled Kvaerno5 on D3-1: optimistix's Cauchy
+    termination asks |F| < atol in f-space (rtol does not scale it), and F_acc is in units
+    of the integrands (|tau|^2 ~ 1e12 N^2), so the iteration never terminated as converged
+    and the step was rejected (D3-1: 33811 steps, 15038 rejected, over the first 100 s; the
+    plain solve takes 436 for all 1200 s)."""
+
+    inner: optx.AbstractRootFinder
+    rtol: float
+    atol: float
+    norm: object
+
+    @staticmethod
+    def _x(fn, y):
+        def fx(yx, args):
+            out, aux = fn({**y, "x": yx}, args)
+            return out["x"], aux
+
+        return fx
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        return self.inner.init(self._x(fn, y), y["x"], args, options, f_struct["x"], aux_struct, tags)
+
+    def step(self, fn, y, args, options, state, tags):
+        yx, state, aux = self.inner.step(self._x(fn, y), y["x"], args, options, state, tags)
+        return {**y, "x": yx}, state, aux
+
+    def terminate(self, fn, y, args, options, state, tags):
+        return self.inner.terminate(self._x(fn, y), y["x"], args, options, state, tags)
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        yx, aux, stats = self.inner.postprocess(self._x(fn, y), y["x"], aux, args, options, state, tags, result)
+        y = {**y, "x": yx}
+        F, _ = fn(y, args)
+        return {k: (v if k == "x" else jax.tree_util.tree_map(lambda a, b: a - b, v, F[k])) for k, v in y.items()}, aux, stats
+
+
+def states_apart(solver):
+    """The implicit `solver` (diffrax Kvaerno*) with its root finder wrapped in StatesApart."""
+    rf = solver.root_finder
+    return eqx.tree_at(lambda s: s.root_finder, solver, StatesApart(rf, rf.rtol, rf.atol, rf.norm))
+
+
+def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, kink_eps=0.0, decouple=False):
+    """kink_eps > 0: the slopes sign_eps(nu) of the smooth |nu| (`kink_indicator`) are
+    integrated as extra states and enter the step-size controller's error norm, so the steps
+    resolve every passage of a velocity through |nu| < eps. The primal barely notices those
+    passages (the damping force is continuous and small there), but the tangent and adjoint
+    equations do: their Jacobian holds sign_eps(nu), which jumps from -1 to 1 there
+    (docs/sensitivity.md, "Design 2").
+
+    decouple=True (the run path with an implicit solver, `trajectory_and_outcomes`): the
+    implicit stages' Newton iteration runs on the closed loop's state alone and the
+    accumulators' stages are solved for after it (`StatesApart`), so the steps are those of
+    the plain solve (docs/sensitivity.md)."""
     from .simulate import _diffeqsolve
 
     ts = jnp.asarray(ts, dtype=float)
     Y0 = {"x": y0, "acc": jnp.zeros(3, dtype=ts.dtype)}
+    if kink_eps > 0:
+        Y0["kink"] = {k: KINK_SCALE * kink_indicator(jnp.asarray(y0[k]), kink_eps) for k in VELOCITIES if k in y0}
 
     def at_ts(t, Y, args):
         s = _sample(design, t, Y["x"])
@@ -165,7 +258,8 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False):
 
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=at_ts), diffrax.SubSaveAt(t1=True, fn=at_end)])
     sol = _diffeqsolve(design, Y0, ts, settings, None, saveat, progress=progress, adjoint=adjoint,
-                       vector_field=augmented_field(design), norm=state_norm)
+                       vector_field=augmented_field(design, kink_eps), norm=state_norm,
+                       wrap_solver=states_apart if decouple else None)
     ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
     acc, sync_T, path_T = acc[-1], sync_T[-1], path_T[-1]
     w = after_first_fault(design.faults, ts)
@@ -191,10 +285,11 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False):
     return out, xs, sol
 
 
-def solve_outcomes(design, y0, ts, settings, adjoint=None) -> Outcomes:
+def solve_outcomes(design, y0, ts, settings, adjoint=None, kink_eps=0.0) -> Outcomes:
     """The Outcomes of one solve, nothing of the trajectory kept. Pure: jit, vmap, grad,
-    jacfwd (with adjoint=diffrax.ForwardMode()) pass through it."""
-    return _solve(design, y0, ts, settings, adjoint, False)[0]
+    jacfwd (with adjoint=diffrax.ForwardMode()) pass through it. kink_eps > 0: the steps
+    also resolve the smooth |nu| of (B.3) (`_solve`; the gradient path uses it)."""
+    return _solve(design, y0, ts, settings, adjoint, False, kink_eps=kink_eps)[0]
 
 
 def simulate_outcomes(design, y0, ts, settings, progress: bool = False):
@@ -212,9 +307,10 @@ def simulate_outcomes(design, y0, ts, settings, progress: bool = False):
 def trajectory_and_outcomes(design, y0, ts, settings, progress=False):
     """(simulate.Trajectory, Outcomes) of one solve. Pure; `simulate_outcomes` jits it and
     `aot` exports it."""
-    from .simulate import Trajectory, _all_finite
+    from .simulate import IMPLICIT_SOLVERS, Trajectory, _all_finite
 
-    out, xs, sol = _solve(design, y0, ts, settings, None, True, progress)
+    implicit = settings.solver in IMPLICIT_SOLVERS
+    out, xs, sol = _solve(design, y0, ts, settings, None, True, progress, decouple=implicit)
     ts = jnp.asarray(ts, dtype=float)
     traj = Trajectory(
         ts=ts,

@@ -104,17 +104,19 @@ class RunSummary(eqx.Module):
     summary: Any  # metrics.SafetySummary
 
 
-def _diffeqsolve(design, y0, ts, settings, t0, saveat, progress=False, adjoint=None, vector_field=None, norm=None):
+def _diffeqsolve(design, y0, ts, settings, t0, saveat, progress=False, adjoint=None, vector_field=None, norm=None,
+                 wrap_solver=None):
     """One diffeqsolve of the closed loop; `vector_field` and `norm` (of the step-size
     controller's scaled error) replace the design's own for an augmented state
-    (outcomes.py: accumulators appended to the state, left out of the error norm)."""
+    (outcomes.py: accumulators appended to the state, left out of the error norm);
+    `wrap_solver(solver)` adapts the solver to it (outcomes.states_apart)."""
     ts = jnp.asarray(ts, dtype=float)
     t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
     dt0 = settings.fixed_step if settings.fixed_step is not None else settings.dt0
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
     return diffrax.diffeqsolve(
         diffrax.ODETerm(design.vector_field if vector_field is None else vector_field),
-        settings.make_solver(),
+        settings.make_solver() if wrap_solver is None else wrap_solver(settings.make_solver()),
         t0,
         ts[-1],
         dt0,

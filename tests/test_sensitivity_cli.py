@@ -38,21 +38,22 @@ sharpness = 2.0
 @pytest.mark.slow
 @pytest.mark.heavy
 def test_post_blackout_peak_gradient_matches_central_differences():
-    """d peak_formation_error_smooth / d a_k through a smooth blackout of vessel 1."""
+    """d peak_formation_error_smooth / d a_k and d / d start through a smooth blackout of vessel 1."""
     sc = with_fault(SMOOTH_BLACKOUT)
     wrt = ["gains.potential.a", "faults[0].start"]
     res = sensitivity(sc, "peak_formation_error_smooth", wrt, mode="reverse", t_final=40.0, settings=SET)
-    assert res.differentiable
-    assert [w for w in res.warnings if "faults[0].start" in w and "jump times" in w] == res.warnings != []
+    assert res.differentiable and res.warnings == []
     pb = problem(sc, "peak_formation_error_smooth", wrt, t_final=40.0, settings=SET)
     f = metric_value(pb)
     v0 = pb.values()
-    # the gain; d/d faults[0].start is not checked: the window edges are jump times of the
-    # step-size controller, and the measured derivative differs from differences by 1.3 %
-    for path, h in (("gains.potential.a", 0.3),):
+    # a smooth fault's edges are no jump times (faults.AbstractFault.jump_times), so d/d start
+    # is the derivative of the metric. Measured (40 s, rtol 1e-10): d/d start -2.7941842 (reverse
+    # and forward) vs -2.7941841 by differences with h = 1e-3 s (6e-8; h = 1e-2 s: 4e-6 by
+    # truncation); before, with the edges as jump times, -2.8299 (1.3 % off). d/d a_k: 1.1e-7.
+    for path, h, rel in (("gains.potential.a", 0.3, 1e-6), ("faults[0].start", 1e-3, 1e-6)):
         x = float(v0[path])
         fd = (float(f({**v0, path: jnp.asarray(x + h)})) - float(f({**v0, path: jnp.asarray(x - h)}))) / (2 * h)
-        assert float(res.gradient[path]) == pytest.approx(fd, rel=1e-4), path
+        assert float(res.gradient[path]) == pytest.approx(fd, rel=rel), path
     assert float(res.gradient["gains.potential.a"]) != 0.0
 
 
@@ -182,12 +183,60 @@ def test_run_writes_the_outcome_metrics_from_the_same_solve():
     zLz = np.einsum("ti,ij,tj->t", z, np.asarray(sc.design.L1), z)
     q = ds.q.values
     qPq = np.einsum("ti,ij,tj->t", q, np.asarray(sc.design.P), q)
-    # exact quadratures on the solver's steps vs trapezoids on the 1 s output grid
-    assert m["sync_energy"] == pytest.approx(np.trapezoid(zLz, t), rel=1e-4)
-    assert m["path_energy"] == pytest.approx(np.trapezoid(qPq, t), rel=1e-4)
-    assert m["control_energy"] == pytest.approx(m["control_effort"], rel=1e-3)
+    # quadratures on the solver's steps vs trapezoids: on the 1 s output grid path_energy's
+    # trapezoid is 2.5e-4 off (q moves fast early on); on a 0.01 s grid the trapezoids agree
+    # to 2.5e-8 (path) and 2.3e-10 (sync), converging like h^2 (measured: 2.5e-4, 2.5e-6,
+    # 2.5e-8 for h = 1, 0.1, 0.01 s)
+    from formation_jax.simulate import signals
+
+    fine = np.arange(0.0, 50.0 + 0.005, 0.01)
+    sig = signals(sc.design, simulate(sc.design, sc.y0, fine, sc.settings))
+    zf = np.asarray(sig["z"]).reshape(len(fine), -1)
+    qf = np.asarray(sig["q"])
+    assert m["sync_energy"] == pytest.approx(np.trapezoid(np.einsum("ti,ij,tj->t", zf, np.asarray(sc.design.L1), zf), fine),
+                                             rel=1e-6)
+    assert m["path_energy"] == pytest.approx(np.trapezoid(np.einsum("ti,ij,tj->t", qf, np.asarray(sc.design.P), qf), fine),
+                                             rel=1e-6)
+    # control_effort is the trapezoid of the same integrand on the 1 s output grid (1.6e-3 off
+    # here); on the 0.01 s grid:
+    assert m["control_energy"] == pytest.approx(m["control_effort"], rel=1e-2)
+    tau = np.asarray(sig["tau"]).reshape(len(fine), -1)
+    assert m["control_energy"] == pytest.approx(np.trapezoid(np.sum(tau**2, axis=1), fine), rel=1e-6)
     assert m["terminal_sync_error"] == pytest.approx(zLz[-1], rel=1e-10)
     assert m["terminal_path_error"] == pytest.approx(qPq[-1], rel=1e-10)
     # the smooth peak never exceeds the max, the smooth minimum never undercuts the min
     assert 0.5 * np.sqrt(zLz.max()) < m["peak_formation_error_smooth"] <= np.sqrt(zLz.max())
     assert m["min_distance"] <= m["min_distance_smooth"] < 1.5 * m["min_distance"]
+
+
+@pytest.mark.slow
+def test_implicit_run_writes_the_outcome_metrics_on_the_plain_steps(tmp_path):
+    """D3-1 (Kvaerno5): `run` accumulates the outcome metrics in its one solve, and they leave
+    the steps and the trajectory as they are: the Newton iteration of the implicit stages runs
+    on the closed loop's state alone (outcomes.StatesApart). Measured: 436 steps (48 rejected)
+    either way, saved states identical; in one Newton iteration the accumulators made it
+    33811 steps over the first 100 s."""
+    import jax
+
+    from formation_jax.cases import load_scenario
+    from formation_jax.outcomes import NAMES
+    from formation_jax.simulate import simulate
+
+    out = tmp_path / "d3"
+    assert main(["run", str(CONFIGS / "design3_case1.toml"), "--no-plots", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(NAMES) <= set(m)
+    assert all(np.isfinite(m[k]) for k in NAMES)
+    sc = load_scenario(CONFIGS / "design3_case1.toml")
+    plain = simulate(sc.design, sc.y0, sc.ts, sc.settings)
+    assert m["solver"]["steps"] == int(plain.num_steps) == 436
+    assert m["solver"]["rejected_steps"] == int(plain.num_rejected_steps)
+    from formation_jax.outcomes import simulate_outcomes
+
+    traj, outc = simulate_outcomes(sc.design, sc.y0, sc.ts, sc.settings)
+    assert int(traj.num_steps) == int(plain.num_steps) and int(traj.num_rejected_steps) == int(plain.num_rejected_steps)
+    for a, b in zip(jax.tree_util.tree_leaves(plain.ys), jax.tree_util.tree_leaves(traj.ys)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert outc.as_dict()["sync_energy"] == pytest.approx(m["sync_energy"], rel=1e-12)
+    # the thesis's end state (|z1| ~ 1e-5..1e-4 at 1200 s, configs/design3_case1.toml): z_1(T)^T L z_1(T) small
+    assert 0.0 < m["terminal_sync_error"] < 1e-6 and m["sync_energy"] > 0.0
