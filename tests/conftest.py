@@ -10,20 +10,23 @@ jax.config.update("jax_compilation_cache_dir", os.path.abspath(_cache))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
-# Modules whose module-scoped fixtures solve whole cases: under pytest-xdist
-# (`--dist loadgroup`, scripts/test.sh) each runs on one worker, so the fixture is
-# solved once rather than once per worker. Other tests are spread one by one.
-_ONE_WORKER = {
-    "test_aot", "test_batching", "test_chapter4", "test_design1_cases", "test_design1_lyapunov",
-    "test_design2_cases", "test_design3_cases", "test_design3_lyapunov", "test_faults", "test_montecarlo",
-    "test_montecarlo_study", "test_run_folders", "test_sensitivity", "test_sensitivity_cli",
-}
+# Under pytest-xdist (scripts/test.sh: two workers, `--dist loadgroup`): the modules whose
+# module-scoped fixture is a whole study or a pair of subprocesses run on one worker (their
+# fixture computed once); the rest are spread test by test. Most other fixtures solve through
+# the exported, disk-cached run (formation_jax.aot) or JAX's persistent cache, which the two
+# workers share. The longest tests are sent first so that none of them is left for the end.
+_ONE_WORKER = {"test_aot", "test_montecarlo_study"}
+_FIRST = ("test_sensitivity", "test_notebooks", "test_chapter4", "test_design3_cases", "test_sensitivity_cli",
+          "test_montecarlo_study")
 
 
 def pytest_collection_modifyitems(config, items):
     import pytest
 
+    def module(item):
+        return item.module.__name__.rsplit(".", 1)[-1]
+
     for item in items:
-        name = item.module.__name__.rsplit(".", 1)[-1]
-        if name in _ONE_WORKER:
-            item.add_marker(pytest.mark.xdist_group(name))
+        if module(item) in _ONE_WORKER:
+            item.add_marker(pytest.mark.xdist_group(module(item)))
+    items.sort(key=lambda it: _FIRST.index(module(it)) if module(it) in _FIRST else len(_FIRST))
