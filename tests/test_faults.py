@@ -24,7 +24,7 @@ import pytest
 
 from formation_jax import faults as F
 from formation_jax import metrics, simulate, vessel
-from formation_jax.closed_loop import Observation, plant_of
+from formation_jax.closed_loop import Observation
 from formation_jax.kinematics import rotation
 
 R = 3

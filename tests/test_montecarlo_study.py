@@ -3,7 +3,6 @@
 One small Design 1 study (20 s, 11 output times, 10 scenarios, 4 lanes per solve)
 serves every test, so that one compilation serves the in-process tests."""
 
-import copy
 import json
 import os
 import socket
@@ -16,7 +15,7 @@ import numpy as np
 import pytest
 
 from formation_jax.cli import main
-from formation_jax.config import ConfigError, load_config
+from formation_jax.config import load_config
 from formation_jax.config import dump_toml as dumps
 from formation_jax.configpath import set_path
 from formation_jax.experiments.montecarlo_study import montecarlo
