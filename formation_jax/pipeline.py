@@ -60,6 +60,11 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
     return RunResult(ds, m, traj)
 
 
+# metrics.summarize as one compiled call (persistently cached) rather than ~40 eager
+# operations, each traced and lowered again in every process
+_summarize_jit = eqx.filter_jit(summarize)
+
+
 def safety_metrics(scenario, ts, obs) -> dict:
     """metrics.SafetySummary of a single run from its Observation series, by the same
     code (metrics.summarize) a batch runs inside its solve."""
@@ -68,11 +73,6 @@ def safety_metrics(scenario, ts, obs) -> dict:
                        jnp.asarray(opts.get("safety_distance", 10.0), float),
                        jnp.asarray(opts["coordination_threshold"], float))
     return s.as_dict()
-
-
-# metrics.summarize as one compiled call (persistently cached) rather than ~40 eager
-# operations, each traced and lowered again in every process
-_summarize_jit = eqx.filter_jit(summarize)
 
 
 def write_outputs(scenario, result: RunResult, outdir, plots: bool = True) -> list[str]:

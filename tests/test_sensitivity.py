@@ -107,10 +107,7 @@ def _check(name, res, fd, rel_fd=1e-4, rel_modes=1e-6):
 # In the default suite: Design 2 (the design whose gradients needed the kink states).
 # Designs 1 and 3 cost 107 s and 199 s here with a cold cache (tracing and compiling three
 # solves each), so they run with the heavy tests (bash scripts/test.sh -m heavy).
-_SHORT_HEAVY = pytest.mark.heavy
-
-
-@pytest.mark.parametrize("name", [n if n == "design2" else pytest.param(n, marks=[pytest.mark.slow, _SHORT_HEAVY])
+@pytest.mark.parametrize("name", [n if n == "design2" else pytest.param(n, marks=[pytest.mark.slow, pytest.mark.heavy])
                                   for n in sorted(CASES)])
 def test_short_horizon_gradients_forward_reverse_and_differences_agree(name):
     """The cheap variant of the two heavy tests below: each design over a few seconds."""
