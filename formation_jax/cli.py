@@ -306,6 +306,7 @@ def build_parser():
 
 def main(argv=None):
     from .config import ConfigError
+    from .experiments.distributed import ProcessLost
     from .pipeline import SolveFailed
 
     args = build_parser().parse_args(argv)
@@ -317,7 +318,7 @@ def main(argv=None):
     except FileNotFoundError as e:
         _err(str(e))
         return EXIT_BAD_INPUT
-    except SolveFailed as e:
+    except (SolveFailed, ProcessLost) as e:
         _err(str(e))
         return EXIT_FAILED
     except KeyboardInterrupt:

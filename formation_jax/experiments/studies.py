@@ -273,7 +273,7 @@ def run_source(source, base: Base, engine: Engine, store=None, chunk: int = 64, 
                 store.write_chunk(int(c), concat_tables(pending.pop(int(c))))
     bar.close()
     timing["compute_s"] = time.perf_counter() - t0
-    procs.barrier(f"formation_jax_chunks_{store.identity_hash[:16]}")
+    procs.barrier("chunks")
     if procs.index != 0:
         return None, timing
     return store.load_table(N), timing

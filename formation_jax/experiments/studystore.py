@@ -74,7 +74,7 @@ class StudyDir:
                 self.chunks_dir.mkdir(parents=True, exist_ok=True)
                 doc = {"kind": self.kind, "identity_hash": self.identity_hash, "chunk": self.chunk, "identity": self.identity}
                 atomic_write_text(meta, json.dumps(doc, indent=1, default=str) + "\n")
-        processes.barrier(f"formation_jax_open_{self.identity_hash[:16]}")
+        processes.attach(self.path)  # meets the other processes: heartbeats, watchdog, barriers
         if processes.index != 0:
             self._check_existing(meta)
         doc = json.loads(meta.read_text())
