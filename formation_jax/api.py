@@ -33,7 +33,7 @@ def simulate_config(cfg: dict, progress: bool = False):
 
 
 def _dump(cfg: dict) -> str:
-    """A TOML-ish text of the config for the results' attributes (best effort)."""
-    import json
+    """The config as TOML (its config.toml in a run folder, which `plot` and `sensitivity` read back)."""
+    from .config import dump_toml
 
-    return "# config given as a Python dict\n" + json.dumps(cfg, indent=1, default=str)
+    return "# config given as a Python dict\n" + dump_toml(cfg)

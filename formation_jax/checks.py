@@ -19,22 +19,54 @@ def shape(owner: str, field: str, x, expected: tuple):
         raise ValueError(f"{owner}.{field} has shape {got}; expected {tuple(expected)}")
 
 
+def symmetric_problem(a, what="symmetric") -> str | None:
+    """What is wrong with every matrix of a (..., n, n) being symmetric, or None."""
+    a = np.asarray(a, float)
+    if not np.allclose(a, np.swapaxes(a, -1, -2), rtol=1e-10, atol=1e-12 * max(1.0, float(np.abs(a).max()))):
+        return f"is not symmetric; expected a {what} matrix"
+    return None
+
+
+def definite_problem(a, what="symmetric positive definite") -> str | None:
+    """What is wrong with every matrix of a (..., n, n) being symmetric positive definite, or None."""
+    bad = symmetric_problem(a, what)
+    if bad:
+        return bad
+    ev = float(np.linalg.eigvalsh(np.asarray(a, float)).min())
+    if ev <= 0:
+        return f"has eigenvalue {ev:.3g}; expected a {what} matrix (all eigenvalues > 0)"
+    return None
+
+
+def semidefinite_problem(a) -> str | None:
+    """What is wrong with every matrix of a (..., n, n) being symmetric positive semidefinite, or None."""
+    what = "symmetric positive semidefinite"
+    bad = symmetric_problem(a, what)
+    if bad:
+        return bad
+    ev = np.linalg.eigvalsh(np.asarray(a, float))
+    if ev.min() < -1e-12 * max(1.0, float(np.abs(ev).max())):
+        return f"has eigenvalue {ev.min():.3g}; expected a {what} matrix (eigenvalues >= 0)"
+    return None
+
+
+def hurwitz_problem(a) -> str | None:
+    """What is wrong with every matrix of a (..., n, n) being Hurwitz, or None."""
+    ev = float(np.linalg.eigvals(np.asarray(a, float)).real.max())
+    if ev >= 0:
+        return f"has an eigenvalue with real part {ev:.3g}; expected a Hurwitz matrix (all real parts < 0)"
+    return None
+
+
 def spd(owner: str, field: str, x):
     """Every matrix of x (..., n, n) symmetric positive definite."""
-    if not _concrete(x):
-        return
-    a = np.asarray(x)
-    if not np.allclose(a, np.swapaxes(a, -1, -2), rtol=1e-10, atol=1e-12 * max(1.0, float(np.abs(a).max()))):
-        raise ValueError(f"{owner}.{field} is not symmetric; expected a symmetric positive definite matrix")
-    ev = np.linalg.eigvalsh(a).min()
-    if ev <= 0:
-        raise ValueError(f"{owner}.{field} has eigenvalue {ev:.3g}; expected a symmetric positive definite matrix")
+    bad = definite_problem(x) if _concrete(x) else None
+    if bad:
+        raise ValueError(f"{owner}.{field} {bad}")
 
 
 def hurwitz(owner: str, field: str, x):
     """Every matrix of x (..., n, n) with all eigenvalues in the open left half-plane."""
-    if not _concrete(x):
-        return
-    ev = np.linalg.eigvals(np.asarray(x)).real.max()
-    if ev >= 0:
-        raise ValueError(f"{owner}.{field} has an eigenvalue with real part {ev:.3g}; expected a Hurwitz matrix")
+    bad = hurwitz_problem(x) if _concrete(x) else None
+    if bad:
+        raise ValueError(f"{owner}.{field} {bad}")

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, toml_value
+from .configpath import format_index
 from .run_folder import RunFolder
 
 VESSEL_STYLES = ["-", "--", ":", "-."]
@@ -40,7 +41,7 @@ def check_comparable(runs: list[RunFolder]) -> None:
 
 
 def _flatten(v, prefix=""):
-    """{"a": {"b": [1, 2]}} -> {"a.b": [1, 2]}; arrays of tables by index, "steps[0].time"."""
+    """{"a": {"b": [1, 2]}} -> {"a.b": [1, 2]}; arrays of tables by their 1-based index, "steps[1].time"."""
     if isinstance(v, dict):
         out = {}
         for k, x in v.items():
@@ -49,7 +50,7 @@ def _flatten(v, prefix=""):
     if isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
         out = {}
         for i, x in enumerate(v):
-            out.update(_flatten(x, f"{prefix}[{i}]"))
+            out.update(_flatten(x, prefix + format_index((i,))))
         return out
     return {prefix: v}
 

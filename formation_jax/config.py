@@ -31,6 +31,10 @@ class ConfigError(ValueError):
     """A config or API argument that is not valid; the message is one sentence."""
 
 
+class UnknownPathError(ConfigError):
+    """A config path or key that leads nowhere (an unknown key, an index out of range)."""
+
+
 # ----------------------------------------------------------------- numbers
 _BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
 
@@ -71,9 +75,10 @@ def parse_number(value, field: str) -> float:
     return x
 
 
-def _array(value, field: str) -> np.ndarray:
+def parse_array(value, field: str) -> np.ndarray:
+    """A float array from a number, a pi expression or nested lists of them (rectangular)."""
     if isinstance(value, (list, tuple)):
-        items = [_array(v, f"{field}[{k}]") for k, v in enumerate(value)]
+        items = [parse_array(v, f"{field}[{k + 1}]") for k, v in enumerate(value)]
         shapes = {it.shape for it in items}
         if len(shapes) > 1:
             raise ConfigError(f"{field} is a ragged array (rows of different lengths); expected a rectangular array")
@@ -86,40 +91,41 @@ def _shape_str(shape):
 
 
 # ------------------------------------------------------------ matrix checks
+# The conditions themselves live in checks.py (shared with the designs' own checks).
+def _raise(problem, field):
+    if problem:
+        raise ConfigError(f"{field} {problem}")
+
+
 def check_symmetric(M, field):
-    if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(M).max())):
-        raise ConfigError(f"{field} is not symmetric; expected a symmetric matrix")
+    from .checks import symmetric_problem
+
+    _raise(symmetric_problem(M), field)
 
 
 def check_spd(M, field, what="symmetric positive definite"):
-    check_symmetric(M, field)
-    ev = np.linalg.eigvalsh(M)
-    if ev.min() <= 0:
-        raise ConfigError(f"{field} has eigenvalue {ev.min():.3g}; expected a {what} matrix (all eigenvalues > 0)")
+    from .checks import definite_problem
+
+    _raise(definite_problem(M, what), field)
 
 
 def check_psd(M, field):
-    check_symmetric(M, field)
-    ev = np.linalg.eigvalsh(M)
-    if ev.min() < -1e-12 * max(1.0, np.abs(ev).max()):
-        raise ConfigError(
-            f"{field} has eigenvalue {ev.min():.3g}; expected a symmetric positive semidefinite matrix (eigenvalues >= 0)"
-        )
+    from .checks import semidefinite_problem
+
+    _raise(semidefinite_problem(M), field)
 
 
 def check_hurwitz(A, field):
-    ev = np.linalg.eigvals(A)
-    if ev.real.max() >= 0:
-        raise ConfigError(
-            f"{field} has an eigenvalue with real part {ev.real.max():.3g}; expected a Hurwitz matrix (all real parts < 0)"
-        )
+    from .checks import hurwitz_problem
+
+    _raise(hurwitz_problem(A), field)
 
 
 def lyapunov_P(A, Q):
-    """P solving P A + A^T P = -Q (scipy's continuous Lyapunov solver)."""
-    from scipy.linalg import solve_continuous_lyapunov
+    """P solving P A + A^T P = -Q (gains.lyapunov_solve)."""
+    from .gains import lyapunov_solve
 
-    return solve_continuous_lyapunov(A.T, -Q)
+    return lyapunov_solve(np.asarray(A, float), np.asarray(Q, float))
 
 
 # ------------------------------------------------------------------ Section
@@ -191,7 +197,7 @@ class Section:
         if v is default and default is not _MISSING:
             return None if v is None else np.asarray(v, dtype=float)
         f = self.field(key)
-        a = _array(v, f)
+        a = parse_array(v, f)
         if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
             want = _shape_str(["n" if s is None else s for s in shape])
             raise ConfigError(f"{f} has shape {_shape_str(a.shape)}; expected shape {want}")
@@ -203,11 +209,11 @@ class Section:
         if v is default and default is not _MISSING:
             return None if v is None else np.asarray(v, dtype=float)
         f = self.field(key)
-        a = _array(v, f)
-        if a.shape == (n,):
-            return np.diag(a)
-        if a.shape == (n, n):
-            return a
+        a = parse_array(v, f)
+        if a.shape in ((n,), (n, n)):
+            from .gains import matrix
+
+            return matrix(a)
         raise ConfigError(
             f"{f} has shape {_shape_str(a.shape)}; expected a diagonal ({n} numbers) or a full {n}x{n} matrix"
         )
@@ -224,13 +230,13 @@ class Section:
         v = self.raw(key, [])
         if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
             raise ConfigError(f"{self.field(key)} must be an array of tables ([[{self.field(key)}]])")
-        return [Section(x, f"{self.field(key)}[{k}]") for k, x in enumerate(v)]
+        return [Section(x, f"{self.field(key)}[{k + 1}]") for k, x in enumerate(v)]
 
     def finish(self):
         unknown = sorted(set(self.data) - self.used)
         if unknown:
             known = ", ".join(sorted(self.used)) or "none"
-            raise ConfigError(f"{self.field(unknown[0])} is not a known key; valid keys here are: {known}")
+            raise UnknownPathError(f"{self.field(unknown[0])} is not a known key; valid keys here are: {known}")
 
 
 # ---------------------------------------------------------------- loading
@@ -247,7 +253,9 @@ def load_config(path, overrides=()) -> tuple[dict, str]:
     Returns (config dict, text): the text reproduces the dict. It is the file's own
     text when the file extends nothing and there are no overrides; otherwise the
     merged config written as TOML (`dump_toml`) under a comment naming its sources.
-    `overrides` are strings "key.path=value" (see `parse_override`)."""
+    `overrides` are strings "key.path=value" (see `configpath.parse_override`)."""
+    from .configpath import apply_overrides
+
     p = _FsPath(path)
     cfg, chain, text = _resolve_extends(p, ())
     overrides = list(overrides)
@@ -301,123 +309,6 @@ def merge_configs(parent: dict, child: dict) -> dict:
         else:
             out[k] = copy.deepcopy(v)
     return out
-
-
-# -------------------------------------------------------------- overrides
-_SEGMENT = re.compile(r"([A-Za-z0-9_-]+)((?:\[\s*\d+\s*(?:,\s*\d+\s*)*\])*)")
-
-
-def parse_config_path(text: str) -> tuple:
-    """A config path such as "gains.K_d[0,0]" or "formation.steps[0].time" as a tuple
-    of keys and 0-based indices: ("gains", "K_d", 0, 0); `[i, j]` is the same as `[i][j]`."""
-    parts = []
-    for seg in text.strip().split("."):
-        m = _SEGMENT.fullmatch(seg.strip())
-        if m is None:
-            raise ConfigError(
-                f"{text!r} is not a config path; expected keys joined by dots with optional [i] or [i, j] indices, "
-                "e.g. gains.potential.a or gains.K_d[0,0]"
-            )
-        parts.append(m.group(1))
-        parts += [int(i) for i in re.findall(r"\d+", m.group(2))]
-    return tuple(parts)
-
-
-def format_config_path(path: tuple) -> str:
-    """The inverse of parse_config_path: ("gains", "K_d", 0, 0) -> "gains.K_d[0,0]"."""
-    out, idx = "", []
-    for p in path:
-        if isinstance(p, int):
-            idx.append(str(p))
-            continue
-        if idx:
-            out += "[" + ",".join(idx) + "]"
-            idx = []
-        out += ("." if out else "") + p
-    return out + ("[" + ",".join(idx) + "]" if idx else "")
-
-
-def parse_value(text: str, where: str = "value"):
-    """The right-hand side of an override: a TOML value (number, string, list, inline
-    table, boolean), or else the text itself as a string (so Dopri5 or -7pi/30 need no quotes)."""
-    s = text.strip()
-    if not s:
-        raise ConfigError(f"{where} has no value after '='; write e.g. {where}=4000")
-    try:
-        parsed = tomllib.loads("v = " + s)
-        if set(parsed) == {"v"}:
-            return parsed["v"]
-    except tomllib.TOMLDecodeError as e:
-        if s[0] in "[{\"'":
-            raise ConfigError(f"{where} = {s} is not a valid TOML value ({e})") from None
-    if "\n" in s:
-        raise ConfigError(f"{where} = {s!r} spans several lines; expected one TOML value")
-    return s
-
-
-def parse_override(text: str) -> tuple[tuple, object]:
-    """ "gains.potential.a=4000" -> (("gains", "potential", "a"), 4000)."""
-    key, eq, value = text.partition("=")
-    if not eq or not key.strip():
-        raise ConfigError(f"--set {text!r} is not of the form key.path=value; e.g. --set gains.potential.a=4000")
-    path = parse_config_path(key)
-    if path[0] == "extends":
-        raise ConfigError("--set extends=... is not allowed; overrides apply after the extends chain is merged")
-    return path, parse_value(value, format_config_path(path))
-
-
-def _kind(v) -> str:
-    if isinstance(v, bool):
-        return "true/false"
-    if isinstance(v, (int, float)):
-        return "a number"
-    if isinstance(v, str):
-        return "a string"
-    if isinstance(v, list):
-        return "a list"
-    return "a table"
-
-
-def set_path(cfg: dict, path: tuple, value) -> dict:
-    """A copy of cfg with the value at `path` (from parse_config_path) replaced; missing
-    tables and keys are created (the validator then rejects keys it does not know).
-    [i, j] on a matrix written as its diagonal (a list of n numbers) addresses the full
-    n x n matrix, which is written out with zeros off the diagonal."""
-    return _set(copy.deepcopy(cfg), tuple(path), value, ())
-
-
-def _set(node, path, value, here):
-    if not path:
-        return copy.deepcopy(value)
-    k, rest = path[0], path[1:]
-    where = format_config_path(here)
-    if isinstance(k, str):
-        if node is None:
-            node = {}
-        if not isinstance(node, dict):
-            raise ConfigError(f"{where} is {_kind(node)}, not a table, so it has no key {k!r}")
-        child = node.get(k)
-        if child is None and rest and isinstance(rest[0], int):
-            raise ConfigError(f"{format_config_path(here + (k,))} is not in the config, so it has no element [{rest[0]}]")
-        node[k] = _set(child, rest, value, here + (k,))
-        return node
-    if not isinstance(node, list):
-        raise ConfigError(f"{where} is {_kind(node)}, not a list, so it has no element [{k}]")
-    if len(rest) == 1 and isinstance(rest[0], int) and node and not any(isinstance(x, (list, dict)) for x in node):
-        n = len(node)
-        node = [[node[a] if a == b else 0.0 for b in range(n)] for a in range(n)]
-    if not 0 <= k < len(node):
-        raise ConfigError(f"{where}[{k}] is out of range; {where} has {len(node)} entries (indices 0 to {len(node) - 1})")
-    node[k] = _set(node[k], rest, value, here + (k,))
-    return node
-
-
-def apply_overrides(cfg: dict, overrides) -> dict:
-    """A copy of cfg with every "key.path=value" override applied in order."""
-    for text in overrides:
-        path, value = parse_override(text)
-        cfg = set_path(cfg, path, value)
-    return cfg
 
 
 # ------------------------------------------------------------- defaults
@@ -746,26 +637,27 @@ def per_vessel_matrix(sec: Section, key: str, r: int, kind="spd"):
     """A 3x3 gain for every vessel: one matrix/diagonal for all, or a list of r of them."""
     v = sec.raw(key)
     f = sec.field(key)
-    a = _array(v, f)
-    if a.shape in ((3,), (3, 3)):
-        mats = [np.diag(a) if a.ndim == 1 else a] * r
-    elif a.shape in ((r, 3), (r, 3, 3)):
-        mats = [np.diag(x) if x.ndim == 1 else x for x in a]
-    else:
+    from .gains import per_vessel
+
+    a = parse_array(v, f)
+    if a.shape not in ((3,), (3, 3), (r, 3), (r, 3, 3)):
         raise ConfigError(
             f"{f} has shape {_shape_str(a.shape)}; expected a diagonal (3 numbers), a 3x3 matrix, or one of those per vessel ({r} of them)"
         )
-    for k, M in enumerate(mats):
-        fk = f if len(set(map(id, mats))) == 1 else f"{f}[{k}]"
-        if kind == "spd":
-            check_spd(M, fk)
-    return np.stack(mats)
+    mats = np.array(per_vessel(a, r))
+    if kind == "spd":
+        one_for_all = a.shape in ((3,), (3, 3))
+        for k, M in enumerate(mats[:1] if one_for_all else mats):
+            check_spd(M, f if one_for_all else f"{f}[{k + 1}]")
+    return mats
 
 
 def check_lyapunov_pair(A, P, fieldP):
     """P = P^T > 0 with P A + A^T P = -Q, Q > 0 (Sec. 3.2.3.2)."""
+    from .gains import lyapunov_Q
+
     check_spd(P, fieldP)
-    Q = -(P @ A + A.T @ P)
+    Q = lyapunov_Q(A, P)
     ev = np.linalg.eigvalsh(0.5 * (Q + Q.T))
     if ev.min() <= 0:
         raise ConfigError(
@@ -777,16 +669,13 @@ def block_diagonal_gain(sec: Section, key: str, n_blocks: int, what: str):
     """A PSD weight over n_blocks 3-vectors: the 3x3 block L0 (3 numbers or 3x3),
     repeated as diag(L0, ..., L0), or the full (3n)x(3n) matrix (or its diagonal)."""
     f = sec.field(key)
-    a = _array(sec.raw(key), f)
+    from .gains import block_diagonal, matrix
+
+    a = parse_array(sec.raw(key), f)
     n = 3 * n_blocks
-    if a.shape in ((3,), (3, 3)):
-        L0 = np.diag(a) if a.ndim == 1 else a
-        check_psd(L0, f)
-        return np.kron(np.eye(n_blocks), L0)
-    if a.shape in ((n,), (n, n)):
-        L = np.diag(a) if a.ndim == 1 else a
-        check_psd(L, f)
-        return L
+    if a.shape in ((3,), (3, 3), (n,), (n, n)):
+        check_psd(matrix(a), f)  # the block L0, or the full matrix
+        return block_diagonal(a, n_blocks)
     raise ConfigError(
         f"{f} has shape {_shape_str(a.shape)}; expected the 3x3 block L0 (3 numbers or 3x3) "
         f"repeated for each of the {n_blocks} {what}, or the full {n}x{n} matrix"

@@ -18,7 +18,7 @@ One registry (`REGISTRY`) maps a config path of each design to
     hurwitz        A written as a diagonal: A = -exp(theta);  as a full matrix: A = S - C C^T,
                    S skew, C as above (symmetric part negative definite, so A is Hurwitz);
                    P is re-solved from P A + A^T P = -Q (Q of the config, or -(P A + A^T P) of
-                   the config's P and A) by `lyapunov_solve`, so the pair stays valid
+                   the config's P and A) by `gains.lyapunov_solve`, so the pair stays valid
     identity       initial states, fault times, the disturbance
 
 The gradient of a metric with respect to a path has the shape of the config field.
@@ -27,8 +27,6 @@ The gradient of a metric with respect to a path has the shape of the config fiel
 from __future__ import annotations
 
 import math
-import re
-import tomllib
 from dataclasses import dataclass
 from typing import Callable
 
@@ -37,20 +35,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .config import ConfigError, _array
-
-
-# ------------------------------------------------------------ Lyapunov in JAX
-def lyapunov_solve(A, Q):
-    """P with P A + A^T P = -Q, by the 9x9 Kronecker linear system (row-major vec):
-    (I (x) A^T + A^T (x) I) vec(P) = -vec(Q). Batched over leading axes. Differentiable."""
-    if A.ndim > 2:
-        return jax.vmap(lyapunov_solve)(A, Q)
-    n = A.shape[-1]
-    eye = jnp.eye(n, dtype=A.dtype)
-    K = jnp.kron(eye, A.T) + jnp.kron(A.T, eye)
-    P = jnp.linalg.solve(K, -Q.reshape(-1)).reshape(n, n)
-    return 0.5 * (P + P.T)
+from .config import ConfigError, parse_array
+from .configpath import check_path, format_path, lookup, split_indices
+from .gains import block_diagonal, is_full, lyapunov_Q, lyapunov_solve, matrix, per_vessel
 
 
 # ------------------------------------------------------------ parameterizations
@@ -111,7 +98,7 @@ def to_free(kind, value, field):
     if kind == "cholesky":
         return _tril_free(v) if v.ndim == 2 else np.stack([_tril_free(m) for m in v])
     if kind == "hurwitz":
-        if not _is_full(v.shape):  # diagonal(s)
+        if not is_full(v.shape):  # diagonal(s)
             if np.any(v >= 0):
                 raise ConfigError(f"{field} = {v.tolist()} must be negative to be a Hurwitz diagonal")
             return np.log(-v)
@@ -128,43 +115,15 @@ def from_free(kind, theta, shape):
     if kind == "cholesky":
         return _spd_from_free(theta, shape)
     if kind == "hurwitz":
-        if not _is_full(shape):
+        if not is_full(shape):
             return -jnp.exp(theta)
         return _hurwitz_from_free(theta, shape)
     raise ValueError(kind)
 
 
-# ------------------------------------------------------------ writers
-def _is_full(shape):
-    """Whether a config gain of this shape is full matrices (3x3 or r of them), as
-    config.per_vessel_matrix reads it ((3, 3) is one full matrix, not 3 diagonals)."""
-    return len(shape) == 3 or tuple(shape) == (3, 3)
-
-
-def _diag_or_full(v, r):
-    """A config gain of shape (3,), (3, 3), (r, 3) or (r, 3, 3) as per-vessel (r, 3, 3)."""
-    if v.ndim == 1:
-        return jnp.broadcast_to(jnp.diag(v), (r, 3, 3))
-    if v.shape == (3, 3):
-        return jnp.broadcast_to(v, (r, 3, 3))
-    if v.ndim == 2:
-        return jax.vmap(jnp.diag)(v)
-    return v
-
-
-def _matrix(v):
-    return jnp.diag(v) if v.ndim == 1 else v
-
-
-def _block(v, n_blocks):
-    if v.shape in ((3,), (3, 3)):
-        return jnp.kron(jnp.eye(n_blocks), _matrix(v))
-    return _matrix(v)
-
-
 def _gain_kind(shape):
     """log-diagonal for diagonals, cholesky for full matrices."""
-    return "cholesky" if _is_full(shape) else "log-diagonal"
+    return "cholesky" if is_full(shape) else "log-diagonal"
 
 
 @dataclass(frozen=True)
@@ -199,10 +158,17 @@ def _leaf(where):
     return write
 
 
+def _matrix_leaf(where):
+    def write(d, y0, v):
+        return eqx.tree_at(where, d, matrix(jnp.asarray(v, float))), y0
+
+    return write
+
+
 def _per_vessel(where):
     def write(d, y0, v):
         old = where(d)
-        return eqx.tree_at(where, d, _diag_or_full(jnp.asarray(v, float), old.shape[0])), y0
+        return eqx.tree_at(where, d, per_vessel(jnp.asarray(v, float), old.shape[0])), y0
 
     return write
 
@@ -210,29 +176,29 @@ def _per_vessel(where):
 def _block_gain(where):
     def write(d, y0, v):
         old = where(d)
-        return eqx.tree_at(where, d, _block(jnp.asarray(v, float), old.shape[0] // 3)), y0
+        return eqx.tree_at(where, d, block_diagonal(jnp.asarray(v, float), old.shape[0] // 3)), y0
 
     return write
 
 
-def _hurwitz(whereA, whereP, per_vessel):
+def _hurwitz(whereA, whereP, vessel_wise):
     """Write A; P re-solved from the Lyapunov equation with the scenario's Q held fixed."""
 
     def write(d, y0, v):
         A0, P0 = whereA(d), whereP(d)
-        Q0 = -(P0 @ A0 + jnp.swapaxes(A0, -1, -2) @ P0)
+        Q0 = lyapunov_Q(A0, P0)
         v = jnp.asarray(v, float)
-        A = _diag_or_full(v, A0.shape[0]) if per_vessel else _matrix(v)
+        A = per_vessel(v, A0.shape[0]) if vessel_wise else matrix(v)
         return eqx.tree_at(lambda x: (whereA(x), whereP(x)), d, (A, lyapunov_solve(A, Q0))), y0
 
     return write
 
 
-def _lyapunov_Q(whereA, whereP, per_vessel):
+def _lyapunov_Q(whereA, whereP, vessel_wise):
     def write(d, y0, v):
         A = whereA(d)
         v = jnp.asarray(v, float)
-        Q = _diag_or_full(v, A.shape[0]) if per_vessel else _matrix(v)
+        Q = per_vessel(v, A.shape[0]) if vessel_wise else matrix(v)
         return eqx.tree_at(whereP, d, lyapunov_solve(A, Q)), y0
 
     return write
@@ -315,7 +281,7 @@ def _registry_entries(design_name):
             "gains.A1": ("hurwitz", _hurwitz(lambda d: d.A1, lambda d: d.P1, True)),
             "gains.Q1": ("spd", _lyapunov_Q(lambda d: d.A1, lambda d: d.P1, True)),
             "gains.K_d": ("spd", _per_vessel(lambda d: d.K_d)),
-            "gains.A_zeta": ("spd", _leaf(lambda d: d.A_zeta)),
+            "gains.A_zeta": ("spd", _matrix_leaf(lambda d: d.A_zeta)),
             "gains.L": ("spd", _block_gain(lambda d: d.L)),
             "speed.U_d": (_POS, _schedule_initial(lambda d: d.U_d)),
             "initial.zeta": (_ID, _state("zeta")),
@@ -328,30 +294,13 @@ def _registry_entries(design_name):
 
 REGISTRY = {name: _registry_entries(name) for name in ("design1", "design2", "design3")}
 FAULT_FIELDS = {"start": _ID, "end": _ID, "u_max": _POS, "band": _POS, "tau_max": _POS, "delta": _ID, "sharpness": _POS}
-_FAULT_RE = re.compile(r"^faults\[(\d+)\]\.(\w+)$")
 
 
 def known_paths(design_name, n_faults=0):
     paths = sorted(REGISTRY[design_name])
     for k in range(n_faults):
-        paths += [f"faults[{k}].{f}" for f in FAULT_FIELDS]
+        paths += [format_path(("faults", k, f)) for f in FAULT_FIELDS]
     return paths
-
-
-def _raw(cfg, path):
-    """The raw config value at a dotted path with [k] indices, or None if absent."""
-    node = cfg
-    for part in re.findall(r"[^.\[\]]+|\[\d+\]", path):
-        if part.startswith("["):
-            k = int(part[1:-1])
-            if not isinstance(node, list) or k >= len(node):
-                return None
-            node = node[k]
-        else:
-            if not isinstance(node, dict) or part not in node:
-                return None
-            node = node[part]
-    return node
 
 
 def _number_array(raw, field):
@@ -359,53 +308,66 @@ def _number_array(raw, field):
         return np.asarray(raw)
     if isinstance(raw, str) and raw.strip().lower() in ("inf", "never"):
         return np.asarray(math.inf)
-    return _array(raw, field)
+    return parse_array(raw, field)
 
 
-_ENTRY_RE = re.compile(r"^(.*[A-Za-z_0-9])((?:\[\d+\])+)$")
+def _is_matrix_gain(base: Parameter) -> bool:
+    """A gain the config writes as the diagonal of one matrix (K_d = [a, b, c], A, L1, ...)."""
+    return base.value.ndim == 1 and base.kind in ("log-diagonal", "hurwitz") and base.path.startswith("gains.")
 
 
 def resolve(scenario, path: str) -> Parameter:
-    """The Parameter at a config path of the scenario; a ConfigError naming the valid paths otherwise.
+    """The Parameter at a config path of the scenario (formation_jax.configpath, 1-based);
+    a ConfigError naming the valid paths otherwise.
 
-    A path may end in indices into its config field (`initial.eta[0][2]`, `gains.K_d[2]`):
-    one entry as a scalar parameter, the other entries held at their config values."""
-    m = _ENTRY_RE.match(path)
-    if m:
-        base = resolve(scenario, m.group(1))
-        idx = tuple(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
-        if len(idx) != base.value.ndim or any(i >= n for i, n in zip(idx, base.value.shape)):
-            raise ConfigError(
-                f"--wrt {path!r}: {base.path} has shape {base.value.shape}; an entry needs {base.value.ndim} "
-                f"indices within it"
-            )
-        kind = {"log-diagonal": "log", "cholesky": "identity"}.get(base.kind, base.kind)
-        if kind == "hurwitz" and len(base.value.shape) and base.value.shape == (3, 3):
-            kind = "identity"
-        full = np.asarray(base.value, float)
+    A path may end in indices into its config field (`initial.eta[1,3]`, `gains.K_d[3]`):
+    one entry as a scalar parameter, the other entries held at their config values. On a
+    gain written as its diagonal, `gains.K_d[i,j]` is the matrix element ([i,i] the i-th
+    diagonal entry), as for --set."""
+    if scenario.config:
+        check_path(scenario.config, path)  # an unknown path: the sentence --set gets
+    key, idx = split_indices(path)
+    base = _resolve_field(scenario, key)
+    if not idx:
+        return base
+    text = format_path(key + idx)
+    full = np.asarray(base.value, float)
+    kind = {"log-diagonal": "log", "cholesky": "identity"}.get(base.kind, base.kind)
+    if len(idx) == 2 and _is_matrix_gain(base):
+        if idx[0] == idx[1]:
+            idx = idx[:1]  # a diagonal entry of the diagonal the config writes
+        else:  # an off-diagonal entry: of the full matrix, zeros off the diagonal
+            full, kind = np.diag(full), "identity"
+    if len(idx) != full.ndim or any(not 0 <= i < n for i, n in zip(idx, full.shape)):
+        ranges = ", ".join(f"1 to {n}" for n in full.shape)
+        raise ConfigError(
+            f"{text} does not exist; {base.path} has shape {tuple(full.shape)}, so an entry takes "
+            f"{full.ndim} indices ({ranges})"
+        )
+    if kind == "hurwitz" and is_full(full.shape):
+        kind = "identity"
 
-        def write(d, y0, v, base=base, idx=idx, full=full):
-            return base.write(d, y0, jnp.asarray(full).at[idx].set(v))
+    def write(d, y0, v, base=base, idx=idx, full=full):
+        return base.write(d, y0, jnp.asarray(full).at[idx].set(v))
 
-        return Parameter(path, np.asarray(full[idx]), kind, write, base.note)
-    return _resolve_field(scenario, path)
+    return Parameter(text, np.asarray(full[idx]), kind, write, base.note)
 
 
-def _resolve_field(scenario, path: str) -> Parameter:
+def _resolve_field(scenario, key: tuple) -> Parameter:
     name = scenario.design_name
-    cfg = tomllib.loads(scenario.config_text) if scenario.config_text else {}
+    path = format_path(key)
+    cfg = scenario.config
     d, y0 = scenario.design, scenario.y0
     n_faults = len(d.faults.items)
-    m = _FAULT_RE.match(path)
-    if m:
-        k, field = int(m.group(1)), m.group(2)
+    if len(key) == 3 and key[0] == "faults" and isinstance(key[1], int):
+        k, field = key[1], key[2]
         if k >= n_faults or field not in FAULT_FIELDS or not hasattr(d.faults.items[k], field):
             raise ConfigError(
                 f"--wrt {path!r} is not a parameter of this scenario; it has {n_faults} fault(s), whose parameters are "
                 f"{', '.join(f for f in FAULT_FIELDS if n_faults and hasattr(d.faults.items[min(k, n_faults - 1)], f)) or 'none'}"
             )
         kind, write = FAULT_FIELDS[field], _fault_field(k, field)
-        raw = _raw(cfg, path)
+        raw = lookup(cfg, key)
         value = np.asarray(getattr(d.faults.items[k], field), float) if raw is None else _number_array(raw, path)
         if not np.all(np.isfinite(value)):
             raise ConfigError(f"{path} = {value.tolist()} is not finite; only a finite value can be differentiated")
@@ -417,21 +379,21 @@ def _resolve_field(scenario, path: str) -> Parameter:
             f"--wrt {path!r} is not a parameter of {name}; valid paths are: {', '.join(known_paths(name, n_faults))}"
         )
     kind, write = entries[path]
-    raw = _raw(cfg, path)
+    raw = lookup(cfg, key)
     if path.startswith("initial."):
-        key = path.split(".", 1)[1]
-        value = np.asarray(y0[key], float) if raw is None else _array(raw, path)
+        state = key[1]
+        value = np.asarray(y0[state], float) if raw is None else parse_array(raw, path)
         if write is None:  # eta / nu: Design 2's virtual vessels start on the real ones unless given
-            keys = (key,)
-            if name == "design2" and _raw(cfg, f"initial.{key}_v") is None:
-                keys += (f"{key}_v",)
+            keys = (state,)
+            if name == "design2" and lookup(cfg, ("initial", f"{state}_v")) is None:
+                keys += (f"{state}_v",)
             write = _state(*keys)
     elif raw is None and path == "disturbance.b":
         value = np.asarray(d.disturbance, float)  # no [disturbance] table: b = 0
     else:
         if raw is None:
             raise ConfigError(f"--wrt {path!r}: the config does not set {path}; write it into the config to differentiate it")
-        value = _array(raw, path)
+        value = parse_array(raw, path)
     if kind == "spd":
         kind = _gain_kind(value.shape)
     return Parameter(path, value, kind, write)

@@ -11,15 +11,8 @@ from hypothesis import strategies as st
 
 from formation_jax.cases import build_scenario, load_scenario, resolved_config
 from formation_jax.cli import main
-from formation_jax.config import (
-    ConfigError,
-    apply_overrides,
-    dump_toml,
-    format_config_path,
-    load_config,
-    parse_config_path,
-    parse_override,
-)
+from formation_jax.config import ConfigError, dump_toml, load_config
+from formation_jax.configpath import apply_overrides, format_path, parse_override, parse_path
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 BASE = (CONFIGS / "design1_case1.toml").read_text()
@@ -110,7 +103,7 @@ def test_set_scalar_list_nested_and_string(tmp_path):
         "gains.potential.a=4000",
         "initial.eta=[[0,0,0],[10,0,0],[20,0,0]]",
         "simulation.solver=Dopri5",
-        "formation.steps[0].time=700",
+        "formation.steps[1].time=700",
         "initial.theta=-7pi/30",
     ]
     sc = load_scenario(CONFIGS / "design1_case1.toml", sets)
@@ -125,21 +118,21 @@ def test_set_scalar_list_nested_and_string(tmp_path):
 
 
 def test_set_element_of_a_matrix_written_as_its_diagonal():
-    sc = load_scenario(CONFIGS / "design1_case1.toml", ["gains.K_d[0,0]=2e4", "gains.A[1]=-0.05"])
+    sc = load_scenario(CONFIGS / "design1_case1.toml", ["gains.K_d[1,1]=2e4", "gains.A[2]=-0.05"])
     np.testing.assert_array_equal(np.asarray(sc.design.K_d), np.stack([np.diag([2e4, 6.5e4, 1.3e7])] * 3))
     np.testing.assert_array_equal(np.asarray(sc.design.A), np.diag([-0.02, -0.05, -0.03]))
 
 
 def test_config_path_parser():
-    assert parse_config_path("gains.K_d[0,0]") == ("gains", "K_d", 0, 0)
-    assert parse_config_path("gains.K_d[1][2]") == ("gains", "K_d", 1, 2)
-    assert parse_config_path("formation.steps[0].time") == ("formation", "steps", 0, "time")
-    for text in ("gains.K_d[0,0]", "formation.steps[0].time", "gains.potential.a"):
-        assert format_config_path(parse_config_path(text)) == text
+    assert parse_path("gains.K_d[1,1]") == ("gains", "K_d", 0, 0)
+    assert parse_path("gains.K_d[2][3]") == ("gains", "K_d", 1, 2)
+    assert parse_path("formation.steps[1].time") == ("formation", "steps", 0, "time")
+    for text in ("gains.K_d[1,1]", "formation.steps[1].time", "gains.potential.a"):
+        assert format_path(parse_path(text)) == text
     assert parse_override("gains.potential.a=4e3") == (("gains", "potential", "a"), 4000.0)
     assert parse_override("title=a=b") == (("title",), "a=b")
     with pytest.raises(ConfigError, match="is not a config path"):
-        parse_config_path("gains..a")
+        parse_path("gains..a")
 
 
 def test_set_unknown_key_is_an_error(tmp_path, capsys):
@@ -165,9 +158,10 @@ MALFORMED = [
     ("gains.potential.a", "--set 'gains.potential.a' is not of the form key.path=value"),
     ("gains.potential.a=", "gains.potential.a has no value after '='"),
     ("gains.K_d=[1, 2", "gains.K_d = [1, 2 is not a valid TOML value"),
-    ("gains.K_d[7]=1", "gains.K_d[7] is out of range; gains.K_d has 3 entries (indices 0 to 2)"),
+    ("gains.K_d[8]=1", "gains.K_d[8] does not exist; gains.K_d has 3 entries (indices 1 to 3)"),
     ("gains.potential.a.x=1", "gains.potential.a is a number, not a table, so it has no key 'x'"),
-    ("gains.Q[0]=1", "gains.Q is not in the config, so it has no element [0]"),
+    ("gains.Q[1]=1", "gains.Q is not in the config, so it has no element [1]"),
+    ("gains.K_d[0]=1", "gains.K_d[0]: indices are 1-based, so [0] does not exist; write [1] for the first entry"),
     ("extends=other.toml", "--set extends=... is not allowed"),
 ]
 
@@ -179,7 +173,7 @@ def test_malformed_set_is_one_sentence(capsys, override, message):
 
 def test_overrides_do_not_change_the_input():
     cfg = tomllib.loads(BASE)
-    out = apply_overrides(cfg, ["gains.K_d[0,0]=1", "speed.U_d=5"])
+    out = apply_overrides(cfg, ["gains.K_d[1,1]=1", "speed.U_d=5"])
     assert cfg == tomllib.loads(BASE) and out["speed"]["U_d"] == 5
 
 

@@ -186,8 +186,8 @@ BAD = [
     ("K_d of Design 1 misplaced", ("K_dv = [5e4, 5e4, 1e7]", ""), "gains.K_dv is missing"),
     ("b wrong shape", ("b = [-1e5, 1e5, 1e6]", "b = [-1e5, 1e5]"), "disturbance.b has shape (2); expected shape (3)"),
     ("eta_v wrong shape", ("theta = 3300.0", "theta = 3300.0\neta_v = [[0, 0, 0]]"), "initial.eta_v has shape (1, 3); expected shape (3, 3)"),
-    ("freeze vessel", ("theta = 3300.0", 'theta = 3300.0\n[[faults]]\nkind = "estimator_freeze"\nvessels = [4]\nstart = 1.0'), "faults[0].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
-    ("freeze time", ("theta = 3300.0", 'theta = 3300.0\n[[faults]]\nkind = "estimator_freeze"\nvessels = [1]\nstart = -1.0'), "faults[0].start = -1.0 must be a time >= 0 s (or inf for never)"),
+    ("freeze vessel", ("theta = 3300.0", 'theta = 3300.0\n[[faults]]\nkind = "estimator_freeze"\nvessels = [4]\nstart = 1.0'), "faults[1].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
+    ("freeze time", ("theta = 3300.0", 'theta = 3300.0\n[[faults]]\nkind = "estimator_freeze"\nvessels = [1]\nstart = -1.0'), "faults[1].start = -1.0 must be a time >= 0 s (or inf for never)"),
     ("unknown gain", ("Lambda = [0.1, 0.1, 0.1]", "Lambda = [0.1, 0.1, 0.1]\nLamda = 1"), "gains.Lamda is not a known key"),
 ]
 

@@ -475,19 +475,19 @@ CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 D1 = (CONFIGS / "design1_case1.toml").read_text()
 
 BAD_FAULTS = [
-    ("unknown kind", 'kind = "explosion"\nvessels = [1]', "faults[0].kind = 'explosion' is not valid; expected one of 'blackout'"),
-    ("no such vessel", 'kind = "blackout"\nvessels = [4]', "faults[0].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
+    ("unknown kind", 'kind = "explosion"\nvessels = [1]', "faults[1].kind = 'explosion' is not valid; expected one of 'blackout'"),
+    ("no such vessel", 'kind = "blackout"\nvessels = [4]', "faults[1].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
     ("end before start", 'kind = "blackout"\nvessels = [1]\nstart = 600.0\nend = 500.0',
-     "faults[0].end = 500 is not after start = 600; a fault window needs end > start"),
+     "faults[1].end = 500 is not after start = 600; a fault window needs end > start"),
     ("delta above 1", 'kind = "effectiveness"\nvessels = [1]\ndelta = [1.0, 1.5, 1.0]',
-     "faults[0].delta = [1.0, 1.5, 1.0] must lie in [0, 1]"),
-    ("delta below 0", 'kind = "effectiveness"\nvessels = [1]\ndelta = -0.1', "faults[0].delta = [-0.1, -0.1, -0.1] must lie in [0, 1]"),
-    ("u_max zero", 'kind = "surge_limit"\nvessels = [1]\nu_max = 0.0', "faults[0].u_max = 0.0 must be positive (> 0)"),
-    ("u_max negative", 'kind = "surge_limit"\nvessels = [1]\nu_max = -2.0', "faults[0].u_max = -2.0 must be positive (> 0)"),
-    ("link not in graph", 'kind = "link_loss"\nlinks = [[2, 3]]', "faults[0].links: [2, 3] is not a link of the graph; its links are [[1, 2], [1, 3]]"),
-    ("freeze on design 1", 'kind = "estimator_freeze"\nvessels = [1]', "faults[0].kind = 'estimator_freeze' needs Design 2"),
-    ("tau_max zero", 'kind = "force_limit"\nvessels = [1]\ntau_max = [1e5, 0, 1e7]', "faults[0].tau_max = [100000.0, 0.0, 10000000.0] must be positive"),
-    ("key of another kind", 'kind = "blackout"\nvessels = [1]\nu_max = 2.0', "faults[0].u_max is not a known key"),
+     "faults[1].delta = [1.0, 1.5, 1.0] must lie in [0, 1]"),
+    ("delta below 0", 'kind = "effectiveness"\nvessels = [1]\ndelta = -0.1', "faults[1].delta = [-0.1, -0.1, -0.1] must lie in [0, 1]"),
+    ("u_max zero", 'kind = "surge_limit"\nvessels = [1]\nu_max = 0.0', "faults[1].u_max = 0.0 must be positive (> 0)"),
+    ("u_max negative", 'kind = "surge_limit"\nvessels = [1]\nu_max = -2.0', "faults[1].u_max = -2.0 must be positive (> 0)"),
+    ("link not in graph", 'kind = "link_loss"\nlinks = [[2, 3]]', "faults[1].links: [2, 3] is not a link of the graph; its links are [[1, 2], [1, 3]]"),
+    ("freeze on design 1", 'kind = "estimator_freeze"\nvessels = [1]', "faults[1].kind = 'estimator_freeze' needs Design 2"),
+    ("tau_max zero", 'kind = "force_limit"\nvessels = [1]\ntau_max = [1e5, 0, 1e7]', "faults[1].tau_max = [100000.0, 0.0, 10000000.0] must be positive"),
+    ("key of another kind", 'kind = "blackout"\nvessels = [1]\nu_max = 2.0', "faults[1].u_max is not a known key"),
 ]
 
 

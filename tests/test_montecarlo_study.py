@@ -36,8 +36,8 @@ def study_config():
         "seed": 7, "width": 4, "chunk": 3, "safety_distance": 20.0, "worst": 1,
         "vary": [
             {"path": "initial.eta", "dist": "normal", "std": [5.0, 5.0, 0.1], "add": True},
-            {"path": "faults[0].vessels", "dist": "choice", "values": [[1], [2], [3], []]},
-            {"path": "faults[0].start", "dist": "uniform", "low": 2.0, "high": 15.0},
+            {"path": "faults[1].vessels", "dist": "choice", "values": [[1], [2], [3], []]},
+            {"path": "faults[1].start", "dist": "uniform", "low": 2.0, "high": 15.0},
             {"path": "gains.potential.a", "dist": "loguniform", "low": 1000.0, "high": 6000.0},
         ],
     }
@@ -89,19 +89,19 @@ def load_nc(path):
 def test_table_columns_and_values(reference):
     cfg, ds, out = reference
     assert ds.sizes["scenario"] == N
-    for c in ("initial.eta[0,0]", "initial.eta[2,2]", "faults[0].vessels", "faults[0].start",
+    for c in ("initial.eta[1,1]", "initial.eta[3,3]", "faults[1].vessels", "faults[1].start",
               "gains.potential.a", "min_distance", "min_distance_time", "min_distance_pair_1", "collision",
               "peak_formation_error_after_fault", "peak_path_error_after_fault", "recoordination_time",
               "control_effort", "time_at_limit", "success", "num_steps", "num_rejected_steps", "reason"):
         assert c in ds, c
     assert ds["success"].values.all() and (ds["reason"].values == "").all()
-    assert set(ds["faults[0].vessels"].values) <= {"[1]", "[2]", "[3]", "[]"}
-    st = ds["faults[0].start"].values
+    assert set(ds["faults[1].vessels"].values) <= {"[1]", "[2]", "[3]", "[]"}
+    st = ds["faults[1].start"].values
     assert np.all((st >= 2.0) & (st <= 15.0))
     a = ds["gains.potential.a"].values
     assert np.all((a >= 1000.0) & (a <= 6000.0))
     # an offset of the config's initial eta (80.3) with std 5
-    assert np.all(np.abs(ds["initial.eta[0,0]"].values - 80.3) < 25.0)
+    assert np.all(np.abs(ds["initial.eta[1,1]"].values - 80.3) < 25.0)
     assert np.all(ds["num_steps"].values > 0)
     # the CSV and the NetCDF hold the same table
     import pandas as pd
@@ -144,7 +144,7 @@ def test_scenario_depends_only_on_seed_and_index(reference):
     assert all(np.array_equal(np.asarray(d5[k]), np.asarray(draw(big, 5)[k])) for k in d5)
     base = check_study(cfg, study)
     tab = concat_tables(list(compute(MonteCarloSource(cfg, study), [9, 5, 2], base, engine_for(base, 4, 20.0))))
-    for k in ("min_distance", "peak_formation_error_after_fault", "num_steps", "faults[0].start"):
+    for k in ("min_distance", "peak_formation_error_after_fault", "num_steps", "faults[1].start"):
         np.testing.assert_array_equal(tab[k], ref[k].values[[2, 5, 9]])
     other = parse_study(set_path(cfg, "montecarlo.seed", 8), n=N)
     assert not np.array_equal(draw(other, 5)["initial.eta"], d5["initial.eta"])
@@ -270,7 +270,7 @@ def test_invalid_sample_is_flagged_not_solved(reference):
     from formation_jax.experiments.studies import MonteCarloSource, base_of, block_table, build_block
     from formation_jax.experiments.study import draw, parse_study
 
-    cfg = set_path(reference[0], "montecarlo.vary[3]", {"path": "gains.potential.a", "dist": "normal", "mean": 3000.0, "std": 1400.0})
+    cfg = set_path(reference[0], "montecarlo.vary[4]", {"path": "gains.potential.a", "dist": "normal", "mean": 3000.0, "std": 1400.0})
     study = parse_study(cfg, n=400)
     i = next(i for i in range(400) if draw(study, i)["gains.potential.a"] < 0)
     base = base_of(cfg)
@@ -297,7 +297,7 @@ def test_collision_rate_known_answers(reference, tmp_path):
     assert ds["collision"].values.tolist() == [1.0] * N
     assert "10/10 = 100.0 % (95 % Wilson interval 72.2 to 100.0 %)" in (tmp_path / "all" / "report.md").read_text()
     # no vessel fails (the inert fault): none comes within 20 m
-    cfg0 = set_path(cfg, "montecarlo.vary[1].values", [[]])
+    cfg0 = set_path(cfg, "montecarlo.vary[2].values", [[]])
     ds = montecarlo(cfg0, N, tmp_path / "none", worst=0)
     assert ds["collision"].values.tolist() == [0.0] * N and np.all(ds["min_distance"].values > 20.0)
     rep = (tmp_path / "none" / "report.md").read_text()
@@ -307,17 +307,17 @@ def test_collision_rate_known_answers(reference, tmp_path):
 
 # --------------------------------------------------------------- bad inputs
 BAD = [
-    ("vary[0].dist", "gauss", None, "montecarlo.vary[0].dist = 'gauss' is not valid; expected one of"),
+    ("vary[1].dist", "gauss", None, "montecarlo.vary[1].dist = 'gauss' is not valid; expected one of"),
     ("n", -3, None, "n = -3 must be a positive whole number"),
     (None, None, ["--n", "0"], "n = 0 must be a positive whole number"),
-    (None, None, ["--n", "4", "--set", "montecarlo.vary[2].dist=beta"], "montecarlo.vary[2].dist = 'beta' is not valid"),
-    ("vary[2].low", 30.0, None, "low = 30 is above high = 15; expected low <= high"),
-    ("vary[1].values", [[1], [4]], None, "faults[0].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
-    ("vary[3].path", "gains.Kd", None, "gains.Kd is not a known key"),
-    ("vary[0].path", "initial.eta[5]", None, "initial.eta[5] is out of range; initial.eta has 3 entries"),
-    ("vary[3].low", 0.0, None, "dist = 'loguniform' needs low > 0"),
+    (None, None, ["--n", "4", "--set", "montecarlo.vary[3].dist=beta"], "montecarlo.vary[3].dist = 'beta' is not valid"),
+    ("vary[3].low", 30.0, None, "low = 30 is above high = 15; expected low <= high"),
+    ("vary[2].values", [[1], [4]], None, "faults[1].vessels = [4]: vessel 4 does not exist; expected numbers from 1 to 3"),
+    ("vary[4].path", "gains.Kd", None, "gains.Kd is not a known key"),
+    ("vary[1].path", "initial.eta[6]", None, "initial.eta[6] does not exist; initial.eta has 3 entries (indices 1 to 3)"),
+    ("vary[4].low", 0.0, None, "dist = 'loguniform' needs low > 0"),
     ("worst_metric", "speed", None, "montecarlo.worst_metric = 'speed' is not a metric"),
-    ("vary[2].path", "simulation.t_final", None, "the output times (simulation.t_start, t_final, dt_save) differ"),
+    ("vary[3].path", "simulation.t_final", None, "the output times (simulation.t_start, t_final, dt_save) differ"),
 ]
 
 
@@ -352,16 +352,16 @@ def test_sweep_grid_point_equals_the_single_run(reference, tmp_path, capsys):
     cfg = reference[0]
     path = write_config(tmp_path / "study.toml", cfg)
     out = tmp_path / "sweep"
-    rc = main(["sweep", str(path), "--grid", "gains.potential.a=2000:4000:2", "--grid", "gains.K_d[0]=5e4:8e4:2",
+    rc = main(["sweep", str(path), "--grid", "gains.potential.a=2000:4000:2", "--grid", "gains.K_d[1]=5e4:8e4:2",
                "--out", str(out), "--metric", "peak_formation_error_after_fault", "--quiet"])
     assert rc == 0, capsys.readouterr().err
     import pandas as pd
 
     df = pd.read_csv(out / "sweep.csv")
-    assert df[["gains.potential.a", "gains.K_d[0]"]].values.tolist() == [[2000, 5e4], [2000, 8e4], [4000, 5e4], [4000, 8e4]]
+    assert df[["gains.potential.a", "gains.K_d[1]"]].values.tolist() == [[2000, 5e4], [2000, 8e4], [4000, 5e4], [4000, 8e4]]
     assert (out / "sweep_peak_formation_error_after_fault.png").stat().st_size > 1000
     row = df.iloc[2]
-    single = set_path(set_path(cfg, "gains.potential.a", 4000.0), "gains.K_d[0]", 5e4)
+    single = set_path(set_path(cfg, "gains.potential.a", 4000.0), "gains.K_d[1]", 5e4)
     single.pop("montecarlo")
     m = run(build_scenario(single, dumps(single))).metrics
     for k in ("peak_formation_error_after_fault", "peak_path_error_after_fault", "min_distance", "control_effort"):

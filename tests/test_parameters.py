@@ -12,7 +12,8 @@ from scipy.linalg import solve_continuous_lyapunov
 
 from formation_jax.cases import load_scenario
 from formation_jax.config import ConfigError
-from formation_jax.parameters import apply, from_free, lyapunov_solve, resolve, to_free
+from formation_jax.gains import lyapunov_solve
+from formation_jax.parameters import apply, from_free, resolve, to_free
 from formation_jax.config import dump_toml as dumps
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
@@ -107,10 +108,13 @@ def test_config_shaped_values_are_written_as_the_builder_writes_them(d1, d3):
 
 
 def test_unknown_paths_are_named_with_the_valid_ones(d1):
-    with pytest.raises(ConfigError, match=r"'gains.K_x' is not a parameter of design1; valid paths are: .*gains.K_d"):
+    with pytest.raises(ConfigError, match=r"'simulation.rtol' is not a parameter of design1; valid paths are: .*gains.K_d"):
+        resolve(d1, "simulation.rtol")
+    # a path the config cannot have: the sentence --set gets from the validator
+    with pytest.raises(ConfigError, match=r"^gains.K_x is not a known key; valid keys here are: A, K_d, "):
         resolve(d1, "gains.K_x")
-    with pytest.raises(ConfigError, match=r"'faults\[0\].start' is not a parameter of this scenario; it has 0 fault"):
-        resolve(d1, "faults[0].start")
+    with pytest.raises(ConfigError, match=r"^faults is not in the config, so it has no element \[1\]"):
+        resolve(d1, "faults[1].start")
 
 
 def test_toml_writer_round_trips_every_config():

@@ -49,21 +49,21 @@ from formation_jax.experiments.sensitivity import metric_value, problem, sensiti
 
 # a gain, an initial-state entry and a scenario parameter (the Earth-frame disturbance b_N)
 CASES = {
-    "design1": ("design1_case1.toml", 40.0, ["gains.K_d[2]", "initial.eta[0][2]", "disturbance.b[0]"],
+    "design1": ("design1_case1.toml", 40.0, ["gains.K_d[3]", "initial.eta[1,3]", "disturbance.b[1]"],
                 SolverSettings(solver="Tsit5", rtol=1e-10, atol=1e-10, max_steps=100000)),
-    "design2": ("design2_case1.toml", 30.0, ["gains.K_dv[2]", "initial.eta[0][2]", "disturbance.b[0]"],
+    "design2": ("design2_case1.toml", 30.0, ["gains.K_dv[3]", "initial.eta[1,3]", "disturbance.b[1]"],
                 SolverSettings(solver="Tsit5", rtol=1e-10, atol=1e-10, max_steps=100000)),
-    "design3": ("design3_case1.toml", 10.0, ["gains.K_d[2]", "initial.eta[0][2]", "disturbance.b[0]"],
+    "design3": ("design3_case1.toml", 10.0, ["gains.K_d[3]", "initial.eta[1,3]", "disturbance.b[1]"],
                 SolverSettings(solver="Kvaerno5", rtol=1e-8, atol=1e-8, max_steps=100000, newton_rtol=1e-3,
                                newton_atol=1e-3, root_finder="Newton", pcoeff=0.3, icoeff=0.4)),
 }
 # central-difference steps: relative to the value, or absolute where the value is 0 or an angle
-FD_STEP = {"initial.eta[0][2]": 1e-4, "disturbance.b[0]": 100.0}
+FD_STEP = {"initial.eta[1,3]": 1e-4, "disturbance.b[1]": 100.0}
 # Design 2: b_N = -1e5 N; with the kinks of the smooth |nu| resolved (outcomes._solve) its
 # metric is smooth to ~1e-12 relative, and h = 1000 N (1 %) has negligible truncation
 # (measured over 30 s: h = 1000 N gives 7.0726659e-3, the gradient 7.0726665e-3; h = 5000 N
 # is 6e-6 off by truncation).
-FD_STEP_DESIGN = {("design2", "disturbance.b[0]"): 1000.0}
+FD_STEP_DESIGN = {("design2", "disturbance.b[1]"): 1000.0}
 # The cheap variants of the default suite: the same cases over a short horizon.
 SHORT = {"design1": 10.0, "design2": 10.0, "design3": 2.0}
 

@@ -40,7 +40,7 @@ sharpness = 2.0
 def test_post_blackout_peak_gradient_matches_central_differences():
     """d peak_formation_error_smooth / d a_k and d / d start through a smooth blackout of vessel 1."""
     sc = with_fault(SMOOTH_BLACKOUT)
-    wrt = ["gains.potential.a", "faults[0].start"]
+    wrt = ["gains.potential.a", "faults[1].start"]
     res = sensitivity(sc, "peak_formation_error_smooth", wrt, mode="reverse", t_final=40.0, settings=SET)
     assert res.differentiable and res.warnings == []
     pb = problem(sc, "peak_formation_error_smooth", wrt, t_final=40.0, settings=SET)
@@ -50,7 +50,7 @@ def test_post_blackout_peak_gradient_matches_central_differences():
     # is the derivative of the metric. Measured (40 s, rtol 1e-10): d/d start -2.7941842 (reverse
     # and forward) vs -2.7941841 by differences with h = 1e-3 s (6e-8; h = 1e-2 s: 4e-6 by
     # truncation); before, with the edges as jump times, -2.8299 (1.3 % off). d/d a_k: 1.1e-7.
-    for path, h, rel in (("gains.potential.a", 0.3, 1e-6), ("faults[0].start", 1e-3, 1e-6)):
+    for path, h, rel in (("gains.potential.a", 0.3, 1e-6), ("faults[1].start", 1e-3, 1e-6)):
         x = float(v0[path])
         fd = (float(f({**v0, path: jnp.asarray(x + h)})) - float(f({**v0, path: jnp.asarray(x - h)}))) / (2 * h)
         assert float(res.gradient[path]) == pytest.approx(fd, rel=rel), path
@@ -64,7 +64,7 @@ def test_active_hard_limit_is_reported_not_differentiable():
     sc = with_fault('\n[[faults]]\nkind = "surge_limit"\nvessels = [1, 2, 3]\nu_max = 0.2\n')
     res = sensitivity(sc, "sync_energy", ["gains.potential.a"], t_final=30.0)
     assert not res.differentiable
-    assert any("hard limit faults[0] binds" in w and "smooth = true" in w for w in res.warnings)
+    assert any("hard limit faults[1] binds" in w and "smooth = true" in w for w in res.warnings)
     assert res.to_json()["differentiable"] is False
 
 
@@ -128,7 +128,7 @@ def test_tuned_config_rewrites_P_from_the_lyapunov_equation():
     Q = -2 * A0 * P0  # diagonal case: Q = -(PA + A^T P)
     np.testing.assert_allclose(-2 * np.array([-0.05, -0.01, -0.03]) * P, Q, rtol=1e-12)
     build_scenario(cfg, dumps(cfg))
-    cfg = tuned_config(sc, {"initial.eta[0][2]": np.asarray(0.5), "disturbance.b": np.array([1.0, 2.0, 3.0])})
+    cfg = tuned_config(sc, {"initial.eta[1,3]": np.asarray(0.5), "disturbance.b": np.array([1.0, 2.0, 3.0])})
     assert cfg["initial"]["eta"][0][2] == 0.5 and cfg["initial"]["eta"][1][2] == "-pi/3"
     assert cfg["disturbance"]["b"] == [1.0, 2.0, 3.0]
     build_scenario(cfg, dumps(cfg))
@@ -156,7 +156,7 @@ def test_sensitivity_command_writes_json_csv_and_tornado(tmp_path, capsys):
     rows = (out / "sensitivity.csv").read_text().splitlines()
     assert rows[0].startswith("path,index,value,gradient,elasticity") and len(rows) == 1 + 4
     assert (out / "tornado.png").stat().st_size > 1000
-    assert "gains.K_d[2]" in capsys.readouterr().out
+    assert "gains.K_d[3]" in capsys.readouterr().out
 
 
 @pytest.mark.slow

@@ -11,13 +11,14 @@ and `load_scenario` picks the module from the config's top-level `design` key.
 
 from __future__ import annotations
 
+import copy
 import importlib
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ..config import ConfigError, Section, load_config, load_text, with_defaults
+from ..config import ConfigError, Section, dump_toml, load_config, load_text, with_defaults
 
 DESIGNS = {
     "design1": "formation_jax.cases.design1",
@@ -28,7 +29,9 @@ DESIGNS = {
 
 @dataclass
 class Scenario:
-    """A validated case: the design module (pytree), initial state, output times, solver settings."""
+    """A validated case: the design module (pytree), initial state, output times, solver settings,
+    and the config it was built from (`config`, the parsed dict; `config_text`, TOML that reads
+    back to it: the file's own text, or the dict written by config.dump_toml)."""
 
     design_name: str
     case: str
@@ -40,6 +43,7 @@ class Scenario:
     config_text: str = ""
     thesis: dict = field(default_factory=dict)  # what the thesis reports for this case
     options: dict = field(default_factory=dict)  # case-specific edge options (e.g. thresholds)
+    config: dict = field(default_factory=dict)  # the parsed config (set by build_scenario)
 
     @property
     def module(self):
@@ -56,12 +60,14 @@ def case_module(design_name: str):
 
 
 def build_scenario(cfg: dict, text: str = "") -> Scenario:
-    """Validate a parsed config (dict) and build its Scenario. A [montecarlo] section
+    """Validate a parsed config (dict) and build its Scenario, which keeps a copy of the
+    dict and its TOML text (`text`, or the dict written as TOML). A [montecarlo] section
     (a study over this config, experiments.study) is ignored here."""
     sec = Section({k: v for k, v in cfg.items() if k != "montecarlo"}, "")
     name = sec.string("design", choices=tuple(DESIGNS))
-    sc = case_module(name).build(sec, text)
+    sc = case_module(name).build(sec, text or dump_toml(cfg))
     sc.design = as_arrays(sc.design)
+    sc.config = copy.deepcopy(cfg)
     return sc
 
 

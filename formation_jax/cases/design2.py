@@ -71,10 +71,10 @@ def tracking_gains(g: C.Section, r: int):
     K_p = C.per_vessel_matrix(g, "K_p", r, kind=None)
     Lam = C.per_vessel_matrix(g, "Lambda", r, kind=None)
     for k in range(r):
-        fp = g.field("K_p") + (f"[{k}]" if r > 1 and not np.array_equal(K_p[k], K_p[0]) else "")
+        fp = g.field("K_p") + (f"[{k + 1}]" if r > 1 and not np.array_equal(K_p[k], K_p[0]) else "")
         check_kp(K_p[k], fp)
     for k in range(r):
-        fl = g.field("Lambda") + (f"[{k}]" if r > 1 and not np.array_equal(Lam[k], Lam[0]) else "")
+        fl = g.field("Lambda") + (f"[{k + 1}]" if r > 1 and not np.array_equal(Lam[k], Lam[0]) else "")
         if not np.all(np.isfinite(Lam[k])):
             raise C.ConfigError(f"{fl} has non-finite entries")
         KL = K_p[k] @ Lam[k]

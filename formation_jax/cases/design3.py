@@ -76,7 +76,7 @@ def build_gains(g: C.Section, r: int):
     out = {}
     A1 = C.per_vessel_matrix(g, "A1", r, kind=None)
     for k, A in enumerate(A1):
-        C.check_hurwitz(A, g.field("A1") if r == 1 else f"{g.field('A1')}[{k}]")
+        C.check_hurwitz(A, g.field("A1") if r == 1 else f"{g.field('A1')}[{k + 1}]")
     if g.has("P1") and g.has("Q1"):
         raise C.ConfigError(f"{g.field('P1')} and {g.field('Q1')} are both given; give P1, or Q1 to compute P1 from A1")
     if g.has("Q1"):
@@ -85,7 +85,7 @@ def build_gains(g: C.Section, r: int):
     else:
         P1 = C.per_vessel_matrix(g, "P1", r, kind="spd")
         for k, (A, P) in enumerate(zip(A1, P1)):
-            C.check_lyapunov_pair(A, P, g.field("P1") if r == 1 else f"{g.field('P1')}[{k}]")
+            C.check_lyapunov_pair(A, P, g.field("P1") if r == 1 else f"{g.field('P1')}[{k + 1}]")
     out["A1"], out["P1"] = A1, P1
     out["K_d"] = C.per_vessel_matrix(g, "K_d", r, kind="spd")
     out["A_zeta"] = C.gain_matrix(g, "A_zeta", 3, "spd")

@@ -77,7 +77,7 @@ def _triple(sec: C.Section, key: str, default=C._MISSING) -> np.ndarray:
     v = sec.raw(key, default)
     f = sec.field(key)
     if isinstance(v, list):
-        a = C._array(v, f)
+        a = C.parse_array(v, f)
         if a.shape != (3,):
             raise C.ConfigError(f"{f} has shape {a.shape}; expected one number or 3 numbers (surge, sway, yaw)")
         return a

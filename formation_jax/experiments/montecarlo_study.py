@@ -36,7 +36,8 @@ def load(config, overrides=()) -> tuple[dict, str]:
     """A config path (extends resolved) or dict, with --set overrides -> (dict, text)."""
     import copy
 
-    from ..config import apply_overrides, dump_toml, load_config
+    from ..config import dump_toml, load_config
+    from ..configpath import apply_overrides
 
     if isinstance(config, dict):
         cfg = apply_overrides(copy.deepcopy(config), list(overrides))

@@ -36,6 +36,7 @@ of the design) is kept for Python use.
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 
@@ -46,7 +47,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import outcomes as O
-from ..config import ConfigError
+from ..config import ConfigError, parse_array
+from ..configpath import format_index, format_path, lookup, set_path
 from ..parameters import apply, from_free, resolve, to_free
 from ..simulate import SolverSettings, solve
 
@@ -127,9 +129,12 @@ def problem(config, metric, wrt, t_final=None, settings=None, eps=ABS_EPS, resol
         raise ConfigError(f"--metric {metric!r} is not an outcome metric; valid metrics are: {', '.join(O.NAMES)}")
     if not wrt:
         raise ConfigError("--wrt needs at least one config path, e.g. gains.K_d")
-    if len(set(wrt)) != len(wrt):
-        raise ConfigError(f"--wrt {' '.join(wrt)} names a path twice; give each path once")
-    params = {p: resolve(sc, p) for p in wrt}
+    params = {}
+    for p in wrt:
+        prm = resolve(sc, p)
+        if prm.path in params:
+            raise ConfigError(f"--wrt {' '.join(wrt)} names {prm.path} twice; give each path once")
+        params[prm.path] = prm
     ts = np.asarray(sc.ts, float)
     if t_final is not None:
         if not ts[0] < t_final:
@@ -268,7 +273,7 @@ class SensitivityResult:
             for idx in np.ndindex(*g.shape) if g.ndim else [()]:
                 row = {
                     "path": path,
-                    "index": "" if idx == () else "[" + "][".join(map(str, idx)) + "]",
+                    "index": format_index(idx),
                     "value": float(x[idx]),
                     "gradient": float(g[idx]),
                     "elasticity": float(self.elasticity[path][idx]),
@@ -291,7 +296,7 @@ def _warnings(pb: Problem, hard_limit_any: bool):
     w = []
     nondiff = hard_limit_any
     if hard_limit_any:
-        kinds = [f"faults[{k}]" for k, f in enumerate(pb.base.faults.items) if f.is_limit and not f.smooth]
+        kinds = [format_path(("faults", k)) for k, f in enumerate(pb.base.faults.items) if f.is_limit and not f.smooth]
         w.append(
             f"{pb.metric} is not differentiable here: the hard limit {', '.join(kinds)} binds during the run, so the "
             "gradient ignores the switch; set smooth = true (and a sharpness) in that [[faults]] table"
@@ -504,26 +509,24 @@ def tune(config, metric, wrt, n=4, n_heldout=None, steps=20, learning_rate=0.05,
 
 
 def tuned_config(scenario, tuned: dict) -> dict:
-    """The scenario's config (parsed TOML) with the tuned values written at their paths;
-    where A (A1) is tuned and the config gives P (P1), P is re-solved from the Lyapunov
-    equation with the config's Q, so the written config passes `validate`."""
-    import tomllib
+    """The scenario's config with the tuned values written at their paths; where A (A1)
+    is tuned and the config gives P (P1), P is re-solved from the Lyapunov equation with
+    the config's Q, so the written config passes `validate`."""
+    from ..gains import lyapunov_Q, lyapunov_solve, matrix, per_vessel
 
-    from ..config import _array
-    from ..parameters import _diag_or_full, _matrix, _raw, lyapunov_solve
-
-    cfg = tomllib.loads(scenario.config_text)
+    cfg = copy.deepcopy(scenario.config)
     for path, v in tuned.items():
-        _set(cfg, path, np.asarray(v).tolist())
+        cfg = set_path(cfg, path, np.asarray(v).tolist())
     d = scenario.design.guidance if scenario.design_name == "design2" else scenario.design
     for A_key, P_key in (("A", "P"), ("A1", "P1")):
-        if f"gains.{A_key}" in tuned and _raw(cfg, f"gains.{P_key}") is not None:
+        P_raw = lookup(cfg, ("gains", P_key))
+        if f"gains.{A_key}" in tuned and P_raw is not None:
             A0, P0 = np.asarray(getattr(d, A_key)), np.asarray(getattr(d, P_key))
-            Q0 = -(P0 @ A0 + np.swapaxes(A0, -1, -2) @ P0)
+            Q0 = lyapunov_Q(A0, P0)
             v = jnp.asarray(tuned[f"gains.{A_key}"])
-            A = _diag_or_full(v, A0.shape[0]) if A0.ndim == 3 else _matrix(v)
+            A = per_vessel(v, A0.shape[0]) if A0.ndim == 3 else matrix(v)
             P = np.asarray(lyapunov_solve(A, jnp.asarray(Q0)))
-            _set(cfg, f"gains.{P_key}", _as_written(P, np.shape(_array(_raw(cfg, f"gains.{P_key}"), P_key))))
+            cfg = set_path(cfg, ("gains", P_key), _as_written(P, np.shape(parse_array(P_raw, f"gains.{P_key}"))))
     return cfg
 
 
@@ -538,14 +541,3 @@ def _as_written(P, shape):
     if diagonal and len(shape) == 2 and P.ndim == 3:
         return np.einsum("rii->ri", P).tolist()
     return P.tolist()
-
-
-def _set(cfg, path, value):
-    import re
-
-    parts = re.findall(r"[^.\[\]]+|\[\d+\]", path)
-    node = cfg
-    for part in parts[:-1]:
-        node = node[int(part[1:-1])] if part.startswith("[") else node.setdefault(part, {})
-    last = parts[-1]
-    node[int(last[1:-1]) if last.startswith("[") else last] = value

@@ -8,18 +8,18 @@
     worst_metric = "min_distance"
     chunk = 64                  # scenarios per chunk file (resume granularity)
     width = 16                  # scenarios per device in one vmapped solve
-    fault_time = "faults[0].start"   # the parameter binned in the report (default: the first *.start)
+    fault_time = "faults[1].start"   # the parameter binned in the report (default: the first *.start)
 
     [[montecarlo.vary]]
-    path = "initial.eta"        # any config path (configpath)
+    path = "initial.eta"        # any config path (formation_jax.configpath; indices 1-based)
     dist = "normal"             # uniform | loguniform | normal | choice
     mean = 0.0                  # normal: mean, std; uniform/loguniform: low, high;
     std = [5.0, 5.0, 0.1]       #   each a number or an array broadcast to the value's shape
     add = true                  # the draw is an offset added to the config's value
-    # relative_to = "faults[0].start"   # the draw is added to that (sampled) value: a duration
+    # relative_to = "faults[1].start"   # the draw is added to that (sampled) value: a duration
 
     [[montecarlo.vary]]
-    path = "faults[0].vessels"
+    path = "faults[1].vessels"
     dist = "choice"
     values = [[1], [2], [3], []]   # which vessel fails, or none
     # weights = [1, 1, 1, 1]
@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import ConfigError, Section, parse_number
-from ..configpath import format_path, get_path, has_path, parse_path, set_path
+from ..configpath import check_path, element_path, format_path, get_path, has_path, parse_path, set_path
 
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
 SMALLER_IS_WORSE = ("min_distance",)
@@ -61,10 +61,10 @@ class Item:
 
     @property
     def columns(self) -> list[str]:
-        """Table columns of this item: the path, or path[i,j] per element."""
+        """Table columns of this item: the path, or path[i,j] per element (1-based)."""
         if self.dist == "choice" or self.shape == ():
             return [self.path]
-        return [f"{self.path}[{','.join(map(str, idx))}]" for idx in np.ndindex(*self.shape)]
+        return [element_path(self.path, idx) for idx in np.ndindex(*self.shape)]
 
 
 @dataclass(frozen=True)
@@ -92,7 +92,7 @@ class Study:
 def _numeric(value, where) -> np.ndarray:
     """A config value (number, "pi" expression, nested list) as a float array."""
     if isinstance(value, list):
-        return np.array([_numeric(v, f"{where}[{k}]") for k, v in enumerate(value)], dtype=float)
+        return np.array([_numeric(v, f"{where}[{k + 1}]") for k, v in enumerate(value)], dtype=float)
     return np.asarray(parse_number(value, where))
 
 
@@ -111,19 +111,14 @@ def _param(sec: Section, key, shape, default=None):
 
 
 def parse_item(sec: Section, cfg: dict) -> Item:
-    path = sec.string("path")
-    parse_path(path)
+    # the sentence of --set for a path the config cannot have; a value the file leaves at its
+    # default (faults[1].end) is settable, and the probe builds check the values
+    path = format_path(check_path(cfg, sec.string("path")))
     dist = sec.string("dist", choices=DISTRIBUTIONS)
     add = sec.boolean("add", False)
-    rel = sec.string("relative_to") if sec.has("relative_to") else None
+    rel = format_path(parse_path(sec.string("relative_to"))) if sec.has("relative_to") else None
     exists = has_path(cfg, path)
     if not exists:
-        # a value the file leaves at its default (faults[0].end), or an element of a matrix
-        # written as its diagonal (gains.K_d[0,0]): settable; the probe builds check the rest
-        try:
-            set_path(cfg, path, 0.0)
-        except ConfigError as e:
-            raise ConfigError(f"{sec.field('path')} = {path!r}: {e}") from None
         if add:
             raise ConfigError(f"{sec.field('add')} = true but {path} is not in the config, so there is no value to add to")
     if rel is not None and add:
@@ -205,7 +200,7 @@ def parse_study(cfg: dict, n: int | None = None, seed: int | None = None, requir
     wm = sec.string("worst_metric", "min_distance")
     chunk = sec.number("chunk", 64, integer=True, lo=1)
     width = sec.number("width", 16, integer=True, lo=1)
-    ft = sec.string("fault_time") if sec.has("fault_time") else None
+    ft = format_path(parse_path(sec.string("fault_time"))) if sec.has("fault_time") else None
     if ft is not None and ft not in seen:
         raise ConfigError(f"montecarlo.fault_time = {ft!r} is not one of the varied paths ({', '.join(sorted(seen))})")
     if ft is None:

@@ -2,7 +2,7 @@
 the Monte Carlo engine (a study with a grid instead of random draws).
 
     --grid gains.potential.a=1000:6000:6     6 values from 1000 to 6000 (numpy.linspace)
-    --grid 'gains.K_d[0]=2e4,5e4,8e4'        the listed values
+    --grid 'gains.K_d[1,1]=2e4,5e4,8e4'      the listed values (paths: formation_jax.configpath, 1-based)
 
 The grid is the product of the axes (the last axis varies fastest). Each grid point is
 built through the design's validated builder like a `--set` of the same values, and
@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 
 from ..config import ConfigError, parse_number
-from ..configpath import has_path, parse_path, set_path
+from ..configpath import check_path, format_path, parse_path
 from .montecarlo import summary_fields
 from .studies import GridSource, build_raw, check_same_run, check_structure, engine_for, run_source, strip_study, to_dataset
 from .studystore import StudyDir
@@ -28,12 +29,21 @@ from .studystore import StudyDir
 MAX_WIDTH = 256
 
 
+_RANGE = re.compile(r"\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*-\s*(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*")
+
+
 def parse_axis(spec: str) -> tuple[str, np.ndarray]:
-    """'path=lo:hi:n' or 'path=v1,v2,...' -> (path, values)."""
+    """'path=lo:hi:n' or 'path=v1,v2,...' -> (path as format_path writes it, values)."""
     if "=" not in spec:
         raise ConfigError(f"--grid {spec!r} is not of the form path=low:high:count or path=v1,v2,...")
     path, rhs = (s.strip() for s in spec.split("=", 1))
-    parse_path(path)
+    path = format_path(parse_path(path))
+    for v in rhs.split(","):
+        if _RANGE.fullmatch(v):  # "1000-6000" would be the number -5000
+            raise ConfigError(
+                f"--grid {spec!r}: {v.strip()!r} is a difference of two numbers, not a range; "
+                f"write low:high:count, e.g. {path}=1000:6000:6"
+            )
     if ":" in rhs:
         parts = rhs.split(":")
         if len(parts) != 3:
@@ -59,8 +69,7 @@ def check_grid(cfg: dict, axes, base_raw) -> None:
         if path in seen:
             raise ConfigError(f"--grid {path} is given twice")
         seen.add(path)
-        if not has_path(cfg, path):
-            set_path(cfg, path, 0.0)  # raises if it cannot be set; the corner builds check the rest
+        check_path(cfg, path)  # the sentence of --set for an unknown path; the corner builds check the values
     src = GridSource(cfg, axes)
     corners = {0, src.n - 1} | {int(np.ravel_multi_index(tuple(s - 1 if k == j else 0 for k, s in enumerate(src.shape)), src.shape)) for j in range(len(axes))}
     for i in sorted(corners):
