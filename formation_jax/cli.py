@@ -30,7 +30,7 @@ EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 SET_HELP = (
     "override one config value, e.g. gains.potential.a=4000, 'initial.eta=[[0,0,0],[10,0,0],[20,0,0]]', "
-    "simulation.solver=Dopri5 or gains.K_d[0,0]=2e4 (the value is read as TOML, else as a string); repeatable"
+    "simulation.solver=Dopri5 or gains.K_d[1,1]=2e4 (indices 1-based; the value is read as TOML, else as a string); repeatable"
 )
 
 
@@ -289,7 +289,7 @@ def build_parser():
     m.set_defaults(fn=cmd_montecarlo)
     w = _sub(sub, "sweep", "a grid of config values solved as one vmapped batch",
              "formation-jax sweep configs/design1_case1.toml --grid gains.potential.a=1000:6000:6 "
-             "--grid 'gains.K_d[0]=2e4:8e4:4' --out runs/sw1 --metric min_distance")
+             "--grid 'gains.K_d[1,1]=2e4:8e4:4' --out runs/sw1 --metric min_distance")
     w.add_argument("config")
     w.add_argument("--grid", action="append", required=True, metavar="PATH=LO:HI:N", help="an axis of the grid (repeatable); or PATH=v1,v2,...")
     w.add_argument("--out", required=True)

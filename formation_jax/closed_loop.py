@@ -1,4 +1,4 @@
-"""The closed loop, assembled once for every design (DESIGN.md, "The data flow"):
+"""The closed loop, assembled once for every design (README, "How the code is laid out"):
 
     sensed = faults.sensed(t)                     what the controller receives
     control = design.control(t, y, sensed)       commanded tau + the design's own state rates

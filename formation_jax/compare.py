@@ -13,6 +13,7 @@ from .configpath import format_index
 from .run_folder import RunFolder
 
 VESSEL_STYLES = ["-", "--", ":", "-."]
+PATH_STYLE = (0, (8, 3, 1, 3, 1, 3))  # dash-dot-dot: the path, unlike every vessel style
 
 
 def labels(runs: list[RunFolder]) -> list[str]:
@@ -104,6 +105,7 @@ def figures(runs: list[RunFolder], names: list[str], outdir) -> list[str]:
 
     outdir = Path(outdir)
     cols = [f"C{j % 10}" for j in range(len(runs))]
+    widths = _widths(len(runs))
     files = []
 
     fig, ax = plt.subplots(figsize=(8, 7))
@@ -111,18 +113,17 @@ def figures(runs: list[RunFolder], names: list[str], outdir) -> list[str]:
         ds = run.dataset
         eta = ds.eta.values
         pxy = P.path_xy(run.scenario.design.path, ds.theta.values)
-        ax.plot(pxy[:, 1], pxy[:, 0], "--", color=cols[j], lw=0.6, alpha=0.6)
+        ax.plot(pxy[:, 1], pxy[:, 0], ls=PATH_STYLE, color=cols[j], lw=0.6, alpha=0.6)
         scale = max(1.0, max(np.ptp(eta[:, :, 0]), np.ptp(eta[:, :, 1]), 1.0) / 35.0 / 30.0)
         for i in range(eta.shape[1]):
-            ax.plot(eta[:, i, 1], eta[:, i, 0], VESSEL_STYLES[i % 4], color=cols[j], lw=1.0,
-                    label=name if i == 0 else None)
+            ax.plot(eta[:, i, 1], eta[:, i, 0], VESSEL_STYLES[i % 4], color=cols[j], lw=widths[j], alpha=0.8)
             P.draw_ship(ax, eta[-1, i, 0], eta[-1, i, 1], eta[-1, i, 2], cols[j], scale=scale)
     ax.set_xlabel("East [m]")
     ax.set_ylabel("North [m]")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, lw=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("north-east paths (dashed thin: each run's path; line style: vessel 1 -, 2 --, 3 :)", fontsize=9)
+    _legend(ax, names, cols, runs[0].dataset.eta.shape[1], path=True)
+    ax.set_title("north-east paths; ships at the end of each run", fontsize=10)
     files.append(P.save(fig, outdir / "north_east.png"))
 
     module = runs[0].scenario.module
@@ -132,8 +133,9 @@ def figures(runs: list[RunFolder], names: list[str], outdir) -> list[str]:
     for k, key in enumerate(keys):
         ax = axes[k, 0]
         for j, (run, name) in enumerate(zip(runs, names)):
-            ax.semilogy(run.dataset.time.values, np.maximum(np.abs(norms[j][key]), 1e-16), color=cols[j], lw=1.0, label=name)
-        ax.set_ylabel(key)
+            ax.semilogy(run.dataset.time.values, np.maximum(np.abs(norms[j][key]), 1e-16), color=cols[j], lw=widths[j],
+                        alpha=0.8, label=name)
+        ax.set_ylabel(key if "[" in key else f"{key} {P.NORM_UNIT}")
         ax.grid(True, which="both", lw=0.3)
         ax.legend(fontsize=8)
     axes[0, 0].set_title(f"error norms ({runs[0].scenario.design_name})", fontsize=10)
@@ -145,16 +147,33 @@ def figures(runs: list[RunFolder], names: list[str], outdir) -> list[str]:
         nu, t = run.dataset.nu.values, run.dataset.time.values
         for i in range(nu.shape[1]):
             for c in (0, 1):
-                axes[c].plot(t, nu[:, i, c], VESSEL_STYLES[i % 4], color=cols[j], lw=1.0, label=name if i == 0 else None)
+                axes[c].plot(t, nu[:, i, c], VESSEL_STYLES[i % 4], color=cols[j], lw=widths[j], alpha=0.8)
     axes[0].set_ylabel("surge u [m/s]")
     axes[1].set_ylabel("sway v [m/s]")
     axes[1].set_xlabel("time [s]")
-    axes[0].set_title("surge and sway speeds (line style: vessel 1 -, 2 --, 3 :)", fontsize=10)
+    axes[0].set_title("surge and sway speeds", fontsize=10)
     for ax in axes:
         ax.grid(True, lw=0.3)
-        ax.legend(fontsize=8)
+    _legend(axes[0], names, cols, runs[0].dataset.nu.shape[1])
     files.append(P.save(fig, outdir / "speeds.png"))
     return files
+
+
+def _widths(n: int) -> list[float]:
+    """Line widths of n overlaid runs: the first widest, so that a run on top of another
+    (the same trajectory) leaves the one below visible as a border."""
+    return [1.0 + 2.0 * (n - 1 - j) / max(n - 1, 1) for j in range(n)]
+
+
+def _legend(ax, names, cols, n_vessels, path=False):
+    """One entry per run (its colour) and one per vessel (its line style)."""
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=c, lw=2.0, label=name) for name, c in zip(names, cols)]
+    handles += [Line2D([], [], color="0.35", ls=VESSEL_STYLES[i % 4], lw=1.0, label=f"vessel {i + 1}") for i in range(n_vessels)]
+    if path:
+        handles.append(Line2D([], [], color="0.35", ls=PATH_STYLE, lw=0.6, label="path (each run's)"))
+    ax.legend(handles=handles, fontsize=8, loc="best")
 
 
 def report(runs: list[RunFolder], names: list[str], figure_files=()) -> str:

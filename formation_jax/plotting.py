@@ -112,16 +112,22 @@ def path_xy(path, theta, n=800):
     return np.asarray(jax.vmap(path.position)(np.linspace(lo, hi, n)))
 
 
+# The error norms' labels (matplotlib mathtext); the entries mix positions [m] and headings [rad].
+Z_INF, Q_INF = r"$|z|_\infty$", r"$|q|_\infty$"
+NORM_UNIT = "[m or rad]"
+NORM_AXIS = f"largest entry {NORM_UNIT}"
+
+
 def sync_path_norms(ds) -> dict:
     """The synchronization and path error norms of Designs 1 and 2: label -> (T,) array."""
-    return {"|z|_inf": np.max(np.abs(ds.z.values), axis=(1, 2)), "|q|_inf": np.max(np.abs(ds.q.values), axis=1)}
+    return {Z_INF: np.max(np.abs(ds.z.values), axis=(1, 2)), Q_INF: np.max(np.abs(ds.q.values), axis=1)}
 
 
 def sync_path_errors(ds, outfile, title, bounds=None, events=()):
     """|z|_inf and |q|_inf on a log scale (Figs. 3.7a, 3.9a, 3.14, 4.2a, 4.5, 4.14, 4.17),
     with the thesis's bounds (label -> (value, t_from)) and fault times (`events`)."""
     fig, ax = plt.subplots(figsize=(8, 4))
-    log_series(ax, ds.time.values, sync_path_norms(ds), title=title)
+    log_series(ax, ds.time.values, sync_path_norms(ds), ylabel=NORM_AXIS, title=title)
     bound_lines(ax, bounds, ds.time.values[-1])
     event_lines(ax, events)
     return save(fig, outfile)
@@ -204,13 +210,13 @@ def after_bounds(sc, names):
     return out
 
 
-def per_vessel_log(t, vals, title, outfile):
-    """One log-scale panel per vessel of vals (T, r) (Figs. 3.15, 3.16)."""
+def per_vessel_log(t, vals, title, outfile, unit=""):
+    """One log-scale panel per vessel of vals (T, r) (Figs. 3.15, 3.16); `unit` such as "[m or rad]"."""
     fig, axes = plt.subplots(vals.shape[1], 1, figsize=(8, 2.2 * vals.shape[1]), sharex=True, squeeze=False)
     for i in range(vals.shape[1]):
         ax = axes[i, 0]
         ax.semilogy(t, np.maximum(vals[:, i], 1e-16), color=color(i), lw=1.0)
-        ax.set_ylabel(f"vessel {i + 1}", fontsize=8)
+        ax.set_ylabel(f"vessel {i + 1} {unit}".strip(), fontsize=8)
         ax.grid(True, which="both", lw=0.3)
     axes[0, 0].set_title(title, fontsize=10)
     axes[-1, 0].set_xlabel("time [s]")

@@ -24,7 +24,7 @@ def _common(p):
 
     p.add_argument("config")
     p.add_argument("--metric", required=True, help=f"one of {', '.join(NAMES)}")
-    p.add_argument("--wrt", nargs="+", required=True, metavar="PATH", help="config paths, e.g. gains.K_d faults[0].start")
+    p.add_argument("--wrt", nargs="+", required=True, metavar="PATH", help="config paths (1-based indices), e.g. gains.K_d gains.K_d[1,1] faults[1].start")
     p.add_argument("--n", type=int, default=0, help="scenarios with perturbed initial states (default 0: the config's)")
     p.add_argument("--mode", default="auto", help="auto (default), forward or reverse")
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbed scenarios")

@@ -19,15 +19,43 @@ def _target(path, start) -> str:
     return f"<{rel}>" if " " in rel else rel
 
 
+NOT_EVALUATED = "not evaluated (window beyond the horizon)"
+
+
+def beyond_horizon(sc, m: dict, key: str, until=None) -> bool:
+    """Whether a criterion's time window reaches past the run's last output time, so that
+    the run (e.g. shortened with --set simulation.t_final) cannot evaluate it. `until`: the
+    end of the window in the thesis's run [s] (a value at the end of its figure), "window"
+    (the case's report.window), "coordination" (after the coordination time, which the run
+    must reach); without it, a "<name>_max_after" criterion needs the run to pass its
+    start (report.after or the first fault)."""
+    t_end = float(sc.ts[-1])
+    if until == "window":
+        return t_end < float(sc.options["window"][1])
+    if until == "coordination":
+        return not math.isfinite(m.get("coordination_time_s", float("nan")))
+    if isinstance(until, (int, float)):
+        return t_end < float(until)
+    if key.endswith("_after"):
+        return not m.get("after_s", float("nan")) < t_end
+    return False
+
+
 def threshold_rows(sc, m: dict) -> list[tuple]:
-    """Rows for the case's thesis-reported quantities (sc.thesis: key -> (text, bound)).
+    """Rows for the case's thesis-reported quantities (sc.thesis: key -> (text, bound[, until])).
 
     bound: None (the value is shown), a number b (criterion value <= b) or (">=", b)
-    (criterion value >= b, e.g. a wind-up that must exceed the cured case's bound). A
-    value that is missing or not finite (a solve that stopped early) fails its criterion."""
+    (criterion value >= b, e.g. a wind-up that must exceed the cured case's bound). until:
+    where the criterion's window ends (`beyond_horizon`); a run too short for it says
+    NOT_EVALUATED instead of passing or failing. A value that is missing or not finite (a
+    solve that stopped early) fails its criterion."""
     rows = []
-    for key, (thesis, bound) in sc.thesis.items():
+    for key, (thesis, bound, *until) in sc.thesis.items():
         val = m.get(key, float("nan"))
+        if bound is not None and beyond_horizon(sc, m, key, *until):
+            op, b = bound if isinstance(bound, tuple) else ("<=", bound)
+            rows.append((sc.case, f"{key} ({op} {b:g})", thesis, NOT_EVALUATED, ""))
+            continue
         if bound is None:
             ok, crit = "", ""
         else:

@@ -75,7 +75,7 @@ def test_bad_metric_and_path_are_one_sentence_and_write_nothing(tmp_path, capsys
     assert "--metric 'nope' is not an outcome metric; valid metrics are: sync_energy" in capsys.readouterr().err
     assert main(["tune", str(CONFIGS / "design1_case1.toml"), "--metric", "sync_energy", "--wrt", "gains.Kd",
                  "--out", str(out)]) == 2
-    assert "'gains.Kd' is not a parameter of design1" in capsys.readouterr().err
+    assert "gains.Kd is not a known key; valid keys here are:" in capsys.readouterr().err  # as --set says
     assert main(["sensitivity", str(CONFIGS / "design1_case1.toml"), "--metric", "sync_energy", "--wrt", "gains.K_d",
                  "--mode", "sideways", "--out", str(out)]) == 2
     assert "--mode 'sideways' is not valid" in capsys.readouterr().err

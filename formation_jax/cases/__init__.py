@@ -65,9 +65,10 @@ def build_scenario(cfg: dict, text: str = "") -> Scenario:
     (a study over this config, experiments.study) is ignored here."""
     sec = Section({k: v for k, v in cfg.items() if k != "montecarlo"}, "")
     name = sec.string("design", choices=tuple(DESIGNS))
-    sc = case_module(name).build(sec, text or dump_toml(cfg))
+    sc = case_module(name).build(sec, text)
     sc.design = as_arrays(sc.design)
     sc.config = copy.deepcopy(cfg)
+    sc.config_text = text or dump_toml(cfg)  # after validation: a valid config is always TOML
     return sc
 
 

@@ -20,12 +20,12 @@ from .fault_config import build_faults
 # What the thesis reports, and the acceptance used by the tests and the summary.
 THESIS = {
     "D1-1": {
-        "z_inf_final": ("~1e-6 (Fig. 3.7a)", 1e-5),
-        "q_inf_final": ("~1e-5 (Fig. 3.7a)", 1e-4),
-        "theta_rate_error_final": ("~1e-7 (Fig. 3.7b)", 1e-6),
+        "z_inf_final": ("~1e-6 (Fig. 3.7a)", 1e-5, 1000.0),  # at the end of the case's 1000 s run (the thesis states no length)
+        "q_inf_final": ("~1e-5 (Fig. 3.7a)", 1e-4, 1000.0),
+        "theta_rate_error_final": ("~1e-7 (Fig. 3.7b)", 1e-6, 1000.0),
     },
     "D1-2": {
-        "path_speed_mean_window": ("theta_dot ~ 0 for t in ~[100, 300] s (Fig. 3.9b)", 0.3),
+        "path_speed_mean_window": ("theta_dot ~ 0 for t in ~[100, 300] s (Fig. 3.9b)", 0.3, "window"),
     },
     "D1-3": {
         "z_pos_inf_initial": ("large FRP position sync errors from one vessel's heading (Fig. 3.11a)", None),
@@ -243,17 +243,16 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
     P.mark_failures(ax, ds.eta.values, t, failures)
     ax.set_title(f"{sc.case}: north-east positions (Figs. 3.3, 4.1, 4.13)", fontsize=10)
     files.append(P.save(fig, outdir / "north_east.png"))
-    bounds = P.after_bounds(sc, {"z_inf": "|z|_inf max", "q_inf": "|q|_inf max"})
+    bounds = P.after_bounds(sc, {"z_inf": P.Z_INF + " max", "q_inf": P.Q_INF + " max"})
     files.append(P.sync_path_errors(ds, outdir / "errors.png", f"{sc.case}: synchronization and path errors (Figs. 3.7a, 3.9a, 4.2a, 4.14)",
                                     bounds=bounds, events=events))
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-    axes[0].plot(t, ds.theta_dot.values - ds.v_s.values, lw=1.0)
-    axes[0].set_yscale("symlog", linthresh=1e-8)
-    axes[0].set_ylabel("theta_dot - v_s")
-    axes[0].set_title(f"{sc.case}: speed assignment error (Fig. 3.7b) and theta_dot (Fig. 3.9b)", fontsize=10)
+    axes[0].semilogy(t, np.maximum(np.abs(ds.theta_dot.values - ds.v_s.values), 1e-16), lw=1.0)
+    axes[0].set_ylabel(r"$|\dot\theta - v_s|$ [1/s]")
+    axes[0].set_title(f"{sc.case}: speed assignment error (Fig. 3.7b) and path speed (Fig. 3.9b)", fontsize=10)
     axes[1].plot(t, ds.theta_dot.values, lw=1.0)
-    axes[1].set_ylabel("theta_dot")
+    axes[1].set_ylabel(r"$\dot\theta$ [1/s]")
     axes[1].set_xlabel("time [s]")
     for a in axes:
         a.grid(True, lw=0.3)

@@ -33,11 +33,11 @@ from .design1 import build_guidance_gains, build_mission, guidance_metrics, head
 # What the thesis reports (Sec. 3.3.8, Figs. 3.14-3.17), and the acceptance used by the tests and the summary.
 THESIS = {
     "D2-1": {
-        "z_inf_final": ("~1e-7 (Fig. 3.14)", 1e-6),
-        "q_inf_final": ("~1e-5 (Fig. 3.14)", 1e-4),
-        "s1_inf_final": ("~1e-7 (Fig. 3.15)", 1e-6),
-        "b_tilde_inf_final": ("~1e-2, against b of size 1e6 (Fig. 3.16)", 1e-2),
-        "surge2_error_final": ("u_2 -> U_d = 4 m/s (Fig. 3.17a)", 1e-4),
+        "z_inf_final": ("~1e-7 (Fig. 3.14)", 1e-6, 1000.0),  # at the end of the case's 1000 s run (the thesis states no length)
+        "q_inf_final": ("~1e-5 (Fig. 3.14)", 1e-4, 1000.0),
+        "s1_inf_final": ("~1e-7 (Fig. 3.15)", 1e-6, 1000.0),
+        "b_tilde_inf_final": ("~1e-2, against b of size 1e6 (Fig. 3.16)", 1e-2, 1000.0),
+        "surge2_error_final": ("u_2 -> U_d = 4 m/s (Fig. 3.17a)", 1e-4, 1000.0),
     },
     # Chapter 4 (Sec. 4.2.2); docs/chapter4.md
     "D2-sat": {
@@ -241,15 +241,15 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
     ax.set_title(f"{sc.case}: north-east positions, virtual vessels dotted (Figs. 3.13, 4.4, 4.16)", fontsize=10)
     files.append(P.save(fig, outdir / "north_east.png"))
 
-    bounds = P.after_bounds(sc, {"z_inf": "|z|_inf max", "q_inf": "|q|_inf max"})
+    bounds = P.after_bounds(sc, {"z_inf": P.Z_INF + " max", "q_inf": P.Q_INF + " max"})
     files.append(P.sync_path_errors(ds, outdir / "errors.png", f"{sc.case}: synchronization and path errors (Figs. 3.14, 4.5, 4.17)",
                                     bounds=bounds, events=events))
-    for var, fname, label, fig_no in (
-        ("s1", "tracking_errors.png", "|s_1i|_inf", "3.15"),
-        ("b_tilde", "bias_errors.png", "|b_tilde_i|_inf", "3.16"),
+    for var, fname, label, fig_no, unit in (
+        ("s1", "tracking_errors.png", r"$|s_{1i}|_\infty$", "3.15", P.NORM_UNIT),
+        ("b_tilde", "bias_errors.png", r"$|\tilde b_i|_\infty$", "3.16", "[N or N m]"),
     ):
         title = f"{sc.case}: {label} per vessel (Fig. {fig_no})"
-        files.append(P.per_vessel_log(t, np.max(np.abs(ds[var].values), axis=2), title, outdir / fname))
+        files.append(P.per_vessel_log(t, np.max(np.abs(ds[var].values), axis=2), title, outdir / fname, unit))
 
     fig = P.surge_limits(P.speeds(ds.nu.values, t, title_prefix=f"{sc.case}: "), limits, t)
     fig.axes[0].set_title(f"{sc.case}: surge and sway speeds (Figs. 3.17, 4.7, 4.19)", fontsize=10)

@@ -24,15 +24,15 @@ from .fault_config import build_faults
 # What the thesis reports, and the acceptance used by the tests and the summary.
 THESIS = {
     "D3-1": {
-        "z1_inf_end_max": ("~1e-4 at the end (Fig. 3.20a)", 1e-3),
-        "zeta3_tilde_end_max": ("~1e-5 at the end (Fig. 3.20b)", 1e-4),
-        "cross_track_end_max": ("~1e-3 at the end (Fig. 3.21)", 1e-2),
-        "along_track_end_max": ("~1e-2 at the end (Fig. 3.21)", 1e-1),
-        "frame_travel_before_coordination_m": ("F moves only after |z1|_inf converged (Figs. 3.20, 3.23)", 10.0),
+        "z1_inf_end_max": ("~1e-4 at the end (Fig. 3.20a)", 1e-3, 1200.0),  # the last 100 s of the case's 1200 s run (configs/design3_case1.toml)
+        "zeta3_tilde_end_max": ("~1e-5 at the end (Fig. 3.20b)", 1e-4, 1200.0),
+        "cross_track_end_max": ("~1e-3 at the end (Fig. 3.21)", 1e-2, 1200.0),
+        "along_track_end_max": ("~1e-2 at the end (Fig. 3.21)", 1e-1, 1200.0),
+        "frame_travel_before_coordination_m": ("F moves only after |z1|_inf converged (Figs. 3.20, 3.23)", 10.0, "coordination"),
     },
     "D3-2": {
-        "max_abs_sway_after_coordination": ("no sway shortly after coordination (Fig. 3.25b)", 0.05),
-        "z1_inf_end_max": ("|z1|_inf converges (Fig. 3.26a)", 1e-2),
+        "max_abs_sway_after_coordination": ("no sway shortly after coordination (Fig. 3.25b)", 0.05, "coordination"),
+        "z1_inf_end_max": ("|z1|_inf converges (Fig. 3.26a)", 1e-2, 1200.0),
     },
     # Chapter 4 (Sec. 4.2.2, 4.2.3); docs/chapter4.md
     "D3-sat": {
@@ -273,7 +273,8 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
 # ------------------------------------------------------------------ figures
 def error_norms(ds) -> dict:
     """The error norms its errors figure shows (label -> (T,) array); `formation-jax compare` overlays them."""
-    return {"|z_1|_inf": np.max(np.abs(ds.z1.values), axis=(1, 2)), "|zeta_3 - psi_los|": ds.zeta3_tilde.values}
+    return {r"$|z_1|_\infty$ [m or rad]": np.max(np.abs(ds.z1.values), axis=(1, 2)),
+            r"$|\zeta_3 - \psi_{los}|$ [rad]": ds.zeta3_tilde.values}
 
 
 def figures(sc: Scenario, ds, outdir) -> list[str]:
@@ -304,16 +305,16 @@ def figures(sc: Scenario, ds, outdir) -> list[str]:
     files.append(P.save(fig, outdir / "north_east.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
-    P.log_series(ax, t, error_norms(ds),
+    P.log_series(ax, t, error_norms(ds), ylabel=P.NORM_AXIS,
                  title=f"{sc.case}: formation and LOS heading errors (Figs. 3.20, 3.26, 4.9, 4.21a)")
-    P.bound_lines(ax, P.after_bounds(sc, {"z1_inf": "|z_1|_inf max", "zeta3_tilde": "|zeta_3 - psi_los| max"}), t[-1])
+    P.bound_lines(ax, P.after_bounds(sc, {"z1_inf": r"$|z_1|_\infty$ max", "zeta3_tilde": r"$|\zeta_3 - \psi_{los}|$ max"}), t[-1])
     P.event_lines(ax, events)
     files.append(P.save(fig, outdir / "errors.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
-    P.log_series(ax, t, {"|e| cross-track": ds.cross_track.values, "|s| along-track": ds.along_track.values},
+    P.log_series(ax, t, {"$|e|$ cross-track": ds.cross_track.values, "$|s|$ along-track": ds.along_track.values},
                  ylabel="[m]", title=f"{sc.case}: cross- and along-track errors of F (Figs. 3.21, 4.10)")
-    P.bound_lines(ax, P.after_bounds(sc, {"cross_track": "|e| max", "along_track": "|s| max"}), t[-1])
+    P.bound_lines(ax, P.after_bounds(sc, {"cross_track": "$|e|$ max", "along_track": "$|s|$ max"}), t[-1])
     P.event_lines(ax, events)
     files.append(P.save(fig, outdir / "track_errors.png"))
 

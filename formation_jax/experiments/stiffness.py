@@ -28,8 +28,10 @@ EXPLICIT_STABILITY = {"Tsit5": 3.5, "Dopri5": 3.3, "RK4": 2.8, "Euler": 2.0}
 
 
 def state_labels(y) -> list[str]:
-    """Names of the flattened state components, e.g. 'eta[1,2]', 'omega_zeta[2]', 'theta'
-    (0-based indices, in the order of ravel_pytree)."""
+    """Names of the flattened state components, e.g. 'eta[1,2]' (vessel 1's east position),
+    'omega_zeta[2]', 'theta' (1-based indices as in config paths, in the order of ravel_pytree)."""
+    from ..configpath import format_index
+
     labels = []
     leaves = jax.tree_util.tree_leaves_with_path(y)
     for path, leaf in leaves:
@@ -39,7 +41,7 @@ def state_labels(y) -> list[str]:
             labels.append(name)
         else:
             for idx in np.ndindex(*shape):
-                labels.append(f"{name}[{','.join(map(str, idx))}]")
+                labels.append(name + format_index(idx))
     return labels
 
 
