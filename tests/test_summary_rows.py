@@ -37,3 +37,22 @@ def test_a_chapter4_bound_after_t_is_not_evaluated_before_t():
     assert threshold_rows(_case(thesis, 400.0), {"z_inf_max_after": float("nan"), "after_s": 500.0})[0][3] == NOT_EVALUATED
     assert threshold_rows(_case(thesis, 1000.0), {"z_inf_max_after": 1.0, "after_s": 500.0})[0][4] == "yes"
     assert threshold_rows(_case(thesis, 1000.0), {"z_inf_max_after": 2.0, "after_s": 500.0})[0][4] == "NO"
+
+
+def test_error_figure_has_mathtext_norms_and_a_unit(tmp_path, monkeypatch):
+    import xarray as xr
+
+    from formation_jax import plotting as P
+
+    figs = []
+    monkeypatch.setattr(P, "save", lambda fig, path: figs.append(fig) or str(path))
+    t = np.linspace(0.0, 10.0, 11)
+    ds = xr.Dataset({"z": (("time", "link", "dof"), np.exp(-t)[:, None, None] * np.ones((1, 2, 3))),
+                     "q": (("time", "dof"), np.exp(-2 * t)[:, None] * np.ones((1, 3)))},
+                    coords={"time": t})
+    P.sync_path_errors(ds, tmp_path / "errors.png", "title", bounds={P.Z_INF + " max": (0.5, 2.0)})
+    ax = figs[0].axes[0]
+    assert ax.get_ylabel() == "largest entry [m or rad]" and ax.get_xlabel() == "time [s]"
+    labels = [line.get_label() for line in ax.get_lines()]
+    assert labels == [r"$|z|_\infty$", r"$|q|_\infty$", r"$|z|_\infty$ max (thesis)"]
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), np.exp(-t))
