@@ -134,3 +134,14 @@ def test_paths_round_trip_and_columns_are_1_based():
     assert get_path(cfg, "gains.K_d[2,2]") == 2.0 and get_path(cfg, "gains.K_d[1,2]") == 0.0
     assert set_path(cfg, "gains.K_d[1,2]", 5.0)["gains"]["K_d"] == [[1.0, 5.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]]
     assert cfg == {"gains": {"K_d": [1.0, 2.0, 3.0]}}
+
+
+def test_compare_names_differences_in_arrays_of_tables_1_based():
+    from formation_jax.cases import resolved_config
+    from formation_jax.compare import config_differences
+
+    def cfg(*sets):
+        return resolved_config(load_config(CASE1, sets)[0])
+
+    diff = config_differences([cfg(), cfg("formation.steps[1].time=700")])
+    assert diff == [["formation.steps[1].time", "600.0", "700"]]
