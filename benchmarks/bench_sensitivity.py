@@ -29,9 +29,9 @@ from formation_jax.experiments.sensitivity import metric_value, problem, value_a
 
 ROOT = Path(__file__).resolve().parent.parent
 CASES = {
-    "design1": ("configs/design1_case1.toml", 100.0, ["gains.K_d[2]", "initial.eta[0][2]", "disturbance.b[0]", "gains.potential.a"]),
-    "design2": ("configs/design2_case1.toml", 100.0, ["gains.K_dv[2]", "initial.eta[0][2]", "disturbance.b[0]", "gains.potential.a"]),
-    "design3": ("configs/design3_case1.toml", 20.0, ["gains.K_d[2]", "initial.eta[0][2]", "disturbance.b[0]", "gains.Delta"]),
+    "design1": ("configs/design1_case1.toml", 100.0, ["gains.K_d[3]", "initial.eta[1,3]", "disturbance.b[1]", "gains.potential.a"]),
+    "design2": ("configs/design2_case1.toml", 100.0, ["gains.K_dv[3]", "initial.eta[1,3]", "disturbance.b[1]", "gains.potential.a"]),
+    "design3": ("configs/design3_case1.toml", 20.0, ["gains.K_d[3]", "initial.eta[1,3]", "disturbance.b[1]", "gains.Delta"]),
 }
 
 
