@@ -21,19 +21,26 @@ if "EQX_ON_ERROR" not in os.environ:
 
         _eqx_errors.EQX_ON_ERROR = "nan"
 
-import jax  # noqa: E402
+# JAX is configured without importing it (so that `formation-jax --help` and the light
+# modules answer at once): through the environment variables JAX reads when it is first
+# imported, or, if it was imported before us, through jax.config.
+#   jax_enable_x64 = True, always.
+#   JAX's persistent compilation cache, for the library as for the CLI: every executable
+#   (however small) is written under $FORMATION_JAX_CACHE (default ~/.cache/formation_jax/jax)
+#   unless the user has chosen a cache directory already (jax config or
+#   JAX_COMPILATION_CACHE_DIR). The exported solves (formation_jax.aot) live there too.
+_CACHE = os.environ.get("FORMATION_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "formation_jax", "jax"))
+if "jax" in __import__("sys").modules:
+    import jax
 
-jax.config.update("jax_enable_x64", True)
-
-# JAX's persistent compilation cache, for the library as for the CLI: every executable
-# (however small) is written under $FORMATION_JAX_CACHE (default ~/.cache/formation_jax/jax)
-# unless the user has chosen a cache directory already (jax config or
-# JAX_COMPILATION_CACHE_DIR). The exported solves (formation_jax.aot) live there too.
-if not jax.config.jax_compilation_cache_dir:
-    jax.config.update(
-        "jax_compilation_cache_dir",
-        os.environ.get("FORMATION_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "formation_jax", "jax")),
-    )
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_enable_x64", True)
+    if not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", _CACHE)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+else:
+    os.environ["JAX_ENABLE_X64"] = "True"
+    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+        os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 
 __version__ = "0.1.0"

@@ -20,9 +20,7 @@ Everything here works on NumPy arrays after the solve.
 
 from __future__ import annotations
 
-import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -210,11 +208,23 @@ def frame_indices(n_times: int, stride: int | None) -> np.ndarray:
     return np.arange(0, n_times, stride)
 
 
+def _sign_gif(path: Path, text: str) -> None:
+    """Add a GIF89a comment extension holding `text` before the trailer (how the output
+    rule, formation_jax.outputs, recognizes a GIF this command wrote)."""
+    data = Path(path).read_bytes()
+    t = text.encode()[:255]
+    if data.endswith(b";"):
+        Path(path).write_bytes(data[:-1] + b"\x21\xfe" + bytes([len(t)]) + t + b"\x00;")
+
+
 def animate(run_dir, out=None, fps: int = 10, stride: int | None = None, trail: int | None = None,
-            mp4: bool | None = None) -> list[str]:
+            mp4: bool | None = None, overwrite: bool = False) -> list[str]:
     """Write the animation of a run folder: a GIF at `out` (default RUN_DIR/animation.gif)
     and, where ffmpeg exists (or `mp4` is True), the MP4 beside it. Returns the paths written.
-    Each file is written to a temporary name and renamed, so nothing half-written is left."""
+    Each file is written to a temporary name and renamed, so nothing half-written is left;
+    a file this command did not write is replaced only with `overwrite` (formation_jax.outputs)."""
+    from .outputs import check_file, signature, write_file
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -231,26 +241,27 @@ def animate(run_dir, out=None, fps: int = 10, stride: int | None = None, trail: 
         raise ConfigError(f"--out = {str(out)!r} must name a .gif file (the MP4 is written beside it)")
     if not out.parent.is_dir():
         raise FileNotFoundError(f"--out = {str(out)!r}: folder {out.parent} does not exist")
+    want_mp4 = (shutil.which("ffmpeg") is not None) if mp4 is None else mp4
+    sig = signature("animate")
+    targets = [(out, PillowWriter(fps=fps))]
+    if want_mp4:
+        targets.append((out.with_suffix(".mp4"), FFMpegWriter(fps=fps, metadata={"comment": sig})))
+    for path, _ in targets:
+        check_file(path, "animate", overwrite)
     idx = frame_indices(len(data.time), stride)
     scale = ship_scale(data)
     fig, ax = plt.subplots(figsize=(6.4, 6.4), dpi=80)
     anim = FuncAnimation(fig, lambda j: draw_frame(ax, data, int(idx[j]), trail, scale), frames=len(idx), blit=False)
-    want_mp4 = (shutil.which("ffmpeg") is not None) if mp4 is None else mp4
-    targets = [(out, PillowWriter(fps=fps))]
-    if want_mp4:
-        targets.append((out.with_suffix(".mp4"), FFMpegWriter(fps=fps)))
     written = []
     try:
         for path, writer in targets:
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-            os.close(fd)
-            try:
+
+            def write(tmp, writer=writer, gif=path.suffix.lower() == ".gif"):
                 anim.save(tmp, writer=writer)
-                os.replace(tmp, path)
-            except BaseException:
-                if os.path.exists(tmp):
-                    os.remove(tmp)
-                raise
+                if gif:
+                    _sign_gif(tmp, sig)
+
+            write_file(path, write)
             written.append(str(path))
     finally:
         plt.close(fig)

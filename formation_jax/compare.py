@@ -169,11 +169,13 @@ def report(runs: list[RunFolder], names: list[str], figure_files=()) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_comparison(runs: list[RunFolder], outdir) -> list[str]:
-    """Check the runs are comparable, then write compare.md and the figures into `outdir` atomically."""
-    from .pipeline import write_folder
+def write_comparison(runs: list[RunFolder], outdir, overwrite: bool = False) -> list[str]:
+    """Check the runs are comparable, then write compare.md and the figures into `outdir`
+    atomically, by the output rule (formation_jax.outputs)."""
+    from .outputs import check_folder, write_folder
 
     check_comparable(runs)
+    check_folder(outdir, "compare", overwrite)
     names = labels(runs)
     written = []
 
@@ -182,5 +184,5 @@ def write_comparison(runs: list[RunFolder], outdir) -> list[str]:
         (tmp / "compare.md").write_text(report(runs, names, files))
         written.extend(Path(f).name for f in files + ["compare.md"])
 
-    outdir = write_folder(outdir, fill)
+    outdir = write_folder(outdir, fill, "compare", overwrite)
     return [str(outdir / n) for n in written]

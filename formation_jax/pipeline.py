@@ -4,9 +4,6 @@ that ties the pure core to the file system (besides the CLI)."""
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,9 +72,13 @@ def safety_metrics(scenario, ts, obs) -> dict:
     return s.as_dict()
 
 
-def write_outputs(scenario, result: RunResult, outdir, plots: bool = True) -> list[str]:
+def write_outputs(scenario, result: RunResult, outdir, plots: bool = True, command: str = "run",
+                  overwrite: bool = False, on_figure=None) -> list[str]:
     """Write trajectory.nc, metrics.json, config.toml (the config that made the run) and
-    figures into `outdir`, atomically (see write_folder)."""
+    figures into `outdir`, atomically and by the output rule of `command`
+    (outputs.write_folder). `on_figure(name)` is called as each figure is written."""
+    from .outputs import write_folder
+
     files = []
 
     def fill(tmp):
@@ -87,28 +88,5 @@ def write_outputs(scenario, result: RunResult, outdir, plots: bool = True) -> li
         if plots:
             files.extend(scenario.module.figures(scenario, result.dataset, tmp))
 
-    outdir = write_folder(outdir, fill)
+    outdir = write_folder(outdir, fill, command, overwrite)
     return [str(outdir / Path(f).name) for f in files]
-
-
-def write_folder(outdir, fill) -> Path:
-    """Make the folder `outdir` atomically: `fill(tmp)` writes everything into a temporary
-    folder beside it, which is renamed to `outdir` at the end (replacing an old one).
-    If `fill` raises, nothing is left on disk."""
-    outdir = Path(outdir)
-    parent = outdir.parent if str(outdir.parent) else Path(".")
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=parent))
-    try:
-        fill(tmp)
-        if outdir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old-", dir=parent))
-            os.rename(outdir, old / "x")
-            os.rename(tmp, outdir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, outdir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return outdir

@@ -4,6 +4,9 @@ log scales, surge/sway speeds. Everything here works on the results Dataset
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -217,8 +220,24 @@ def per_vessel_log(t, vals, title, outfile):
     return save(fig, outfile)
 
 
+_ON_SAVE: contextvars.ContextVar = contextvars.ContextVar("formation_jax_on_save", default=None)
+
+
+@contextlib.contextmanager
+def on_save(callback):
+    """Within the block, `callback(path)` is called after each figure `save` writes
+    (the CLI's "writing figures" feedback); the figures themselves are unchanged."""
+    token = _ON_SAVE.set(callback)
+    try:
+        yield
+    finally:
+        _ON_SAVE.reset(token)
+
+
 def save(fig, path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    if (callback := _ON_SAVE.get()) is not None:
+        callback(str(path))
     return str(path)

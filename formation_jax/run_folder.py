@@ -48,14 +48,18 @@ def read_run(path) -> RunFolder:
     return RunFolder(p, sc, resolved_config(cfg), ds, metrics)
 
 
-def redraw_figures(run: RunFolder, only=None, out=None) -> list[str]:
+def redraw_figures(run: RunFolder, only=None, out=None, overwrite: bool = False) -> list[str]:
     """Draw the run's figures again from its trajectory (all, or those named in `only`,
-    e.g. ["north_east"]) into `out` (default: the run folder). Each file is written
-    whole and then moved into place; a bad name writes nothing."""
-    dest = Path(out) if out is not None else run.path
-    dest.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".plot.tmp-", dir=dest))
-    try:
+    e.g. ["north_east"]). Into the run folder (default): each file is written whole and
+    then moved into place. Into a folder `out`: that folder is written whole, by the
+    output rule of `plot` (formation_jax.outputs). A bad name writes nothing."""
+    from .outputs import check_folder, write_folder
+
+    if out is not None:
+        check_folder(out, "plot", overwrite)
+    written = []
+
+    def fill(tmp):
         files = [Path(f) for f in run.scenario.module.figures(run.scenario, run.dataset, tmp)]
         if only:
             by_name = {f.stem: f for f in files}
@@ -66,11 +70,21 @@ def redraw_figures(run: RunFolder, only=None, out=None) -> list[str]:
                         f"--only {w!r} is not a figure of {run.path} ({run.scenario.design_name}); "
                         f"expected one of {', '.join(by_name)}"
                     )
+            keep = {by_name[w] for w in want}
+            for f in files:
+                if f not in keep:
+                    f.unlink()
             files = [by_name[w] for w in dict.fromkeys(want)]
-        written = []
-        for f in files:
-            os.replace(f, dest / f.name)
-            written.append(str(dest / f.name))
-        return written
+        written.extend(f.name for f in files)
+
+    if out is not None:
+        dest = write_folder(out, fill, "plot", overwrite)
+        return [str(dest / n) for n in written]
+    tmp = Path(tempfile.mkdtemp(prefix=".plot.tmp-", dir=run.path))
+    try:
+        fill(tmp)
+        for n in written:
+            os.replace(tmp / n, run.path / n)
+        return [str(run.path / n) for n in written]
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -62,7 +62,7 @@ def test_show_output_runs_to_the_same_result(runs, capsys, tmp_path):
 def test_plot_reproduces_the_runs_figure_files(runs, tmp_path):
     run = runs / "repro" / "d1"
     assert main(["plot", str(run), "--out", str(tmp_path / "again")]) == 0
-    assert sorted(p.name for p in (tmp_path / "again").iterdir()) == sorted(FIGS)
+    assert sorted(p.name for p in (tmp_path / "again").iterdir()) == sorted([".formation-jax", *FIGS])
     for f in FIGS:
         assert (tmp_path / "again" / f).read_bytes() == (run / f).read_bytes(), f
 
@@ -75,7 +75,7 @@ def test_plot_only_one_figure_into_the_run_folder(runs, tmp_path):
     for f in FIGS:
         (run / f).unlink()
     assert main(["plot", str(run), "--only", "errors"]) == 0
-    assert sorted(p.name for p in run.iterdir()) == ["config.toml", "errors.png", "metrics.json", "trajectory.nc"]
+    assert sorted(p.name for p in run.iterdir()) == [".formation-jax", "config.toml", "errors.png", "metrics.json", "trajectory.nc"]
     assert (run / "errors.png").read_bytes() == (runs / "repro" / "d1" / "errors.png").read_bytes()
 
 
@@ -95,7 +95,7 @@ def test_compare_two_runs_of_one_design(runs, tmp_path, capsys):
     out = tmp_path / "cmp"
     assert main(["compare", str(runs / "repro" / "d1"), str(runs / "a6000"), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert sorted(p.name for p in out.iterdir()) == ["compare.md", "errors.png", "north_east.png", "speeds.png"]
+    assert sorted(p.name for p in out.iterdir()) == [".formation-jax", "compare.md", "errors.png", "north_east.png", "speeds.png"]
     md = (out / "compare.md").read_text()
     # the only config difference is the override
     diff = md.split("## Where the configs differ")[1].split("## Metrics")[0]

@@ -85,12 +85,13 @@ def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric
 
 
 def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(), devices=None, progress=False,
-               worst=None, worst_metric=None, report=True, processes=None):
+               worst=None, worst_metric=None, report=True, processes=None, overwrite=False):
     """Run the study of `config` (a path or a dict with a [montecarlo] section) over n
     scenarios; returns the table as an xarray Dataset (None on processes other than 0).
 
     With `out`, the study is stored in that folder (resumable, refused if it belongs to
-    another study) and the table, the K worst runs and the report are written there."""
+    another study or another command, formation_jax.outputs; `overwrite` discards what
+    is there) and the table, the K worst runs and the report are written there."""
     from .distributed import Processes, init_from_env
 
     # jax.distributed must start before anything touches the XLA backend (building a scenario does)
@@ -103,7 +104,8 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
     store = None
     if out is not None:
         ident = identity("montecarlo", cfg, n=study.n, seed=study.seed, width=study.width)
-        store = StudyDir(out, ident, chunk or study.chunk, kind="Monte Carlo study").open(procs)
+        store = StudyDir(out, ident, chunk or study.chunk, kind="Monte Carlo study", command="montecarlo",
+                         overwrite=overwrite).open(procs)
     t_start = time.perf_counter()
     table, timing = run_source(source, base, engine, store, processes=procs, progress=progress, desc="montecarlo")
     if table is None:
@@ -141,19 +143,21 @@ def write_table(ds, stem: Path) -> tuple[Path, Path]:
 
 def rerun_worst(source, ds, study: Study, folder: Path, progress=False) -> list[tuple[int, int, Path]]:
     """Re-run the K worst scenarios singly (pipeline.run) into run folders; returns
-    [(rank, scenario, folder)]. Folders already written (by an earlier, interrupted
-    run of the same study) are kept."""
+    [(rank, scenario, folder)]. Folders this study wrote already (by an earlier,
+    interrupted run of it; their marker says montecarlo) are kept; anything else in
+    their place is refused by the output rule (formation_jax.outputs)."""
     from ..cases import build_scenario
     from ..config import dump_toml as dumps
+    from ..outputs import marker_command
     from ..pipeline import run, write_outputs
 
     out = []
     for rank, i in enumerate(worst_indices(ds, study.worst_metric, study.worst), start=1):
         d = Path(folder) / f"{rank:02d}_scenario{i:06d}"
-        if not (d / "trajectory.nc").exists():
+        if not ((d / "trajectory.nc").exists() and marker_command(d) == "montecarlo"):
             conf, _ = source.config_for(i)
             text = f"# scenario {i} of a Monte Carlo study (seed {study.seed}), rank {rank} by {study.worst_metric}\n" + dumps(conf)
             sc = build_scenario(conf, text)
-            write_outputs(sc, run(sc, check=False), d, plots=True)
+            write_outputs(sc, run(sc, check=False), d, plots=True, command="montecarlo")
         out.append((rank, i, d))
     return out

@@ -36,6 +36,7 @@ of the design) is kept for Python use.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -48,6 +49,7 @@ import numpy as np
 from .. import outcomes as O
 from ..config import ConfigError
 from ..parameters import apply, from_free, resolve, to_free
+from ..pipeline import SolveFailed
 from ..simulate import SolverSettings, solve
 
 ABS_EPS = 1e-4  # m/s and rad/s: the smooth |x| of the damping (B.3) on the gradient path
@@ -351,8 +353,8 @@ def sensitivity(config, metric, wrt, mode="auto", n=0, seed=0, t_final=None, set
     return res
 
 
-class SolveFailedError(RuntimeError):
-    """A solve of the sensitivity or tuning batch failed."""
+class SolveFailedError(SolveFailed):
+    """A solve of the sensitivity or tuning batch failed (a pipeline.SolveFailed: exit code 1 on the CLI)."""
 
 
 def _distribution(g):
@@ -413,6 +415,8 @@ def tune(config, metric, wrt, n=4, n_heldout=None, steps=20, learning_rate=0.05,
     import optax
 
     pb = problem(config, metric, wrt, t_final, settings, eps)
+    if not (isinstance(learning_rate, (int, float)) and math.isfinite(learning_rate) and learning_rate > 0):
+        raise ConfigError(f"--lr = {learning_rate!r} must be a positive finite learning rate, e.g. 0.05")
     if steps < 1:
         raise ConfigError(f"--steps = {steps} must be at least 1")
     if n < 1:

@@ -6,7 +6,8 @@
 
 A rerun of the same command finds the finished chunks and computes only the
 missing ones; a folder made by another study (other config, seed, n, width) is
-refused with one sentence. Chunk files appear by rename (temp file + os.replace),
+refused with one sentence, as is a folder another command wrote or one without the
+marker (formation_jax.outputs). Chunk files appear by rename (temp file + os.replace),
 so a kill -9 leaves either the whole chunk or nothing.
 """
 
@@ -16,12 +17,12 @@ import hashlib
 import json
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..config import ConfigError
+from ..outputs import atomic_write_bytes, atomic_write_text, open_folder  # noqa: F401 (re-exported)
 
 _CHUNK = re.compile(r"^chunk-(\d{6,})\.npz$")
 
@@ -30,31 +31,12 @@ def identity_hash(identity: dict) -> str:
     return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # as open() would make it (mkstemp makes 0600)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
-
-
 class StudyDir:
-    def __init__(self, path, identity: dict, chunk: int, kind: str = "study"):
+    def __init__(self, path, identity: dict, chunk: int, kind: str = "study", command: str = "montecarlo",
+                 overwrite: bool = False):
         self.path = Path(path)
+        self.command = command
+        self.overwrite = overwrite
         self.identity = identity
         self.identity_hash = identity_hash(identity)
         self.kind = kind
@@ -66,9 +48,12 @@ class StudyDir:
 
     def open(self, processes) -> "StudyDir":
         """Create the folder (process 0) or check that it belongs to this study; adopt the
-        chunk size of the run that created it."""
+        chunk size of the run that created it. The folder follows the output rule
+        (outputs.open_folder): new, empty, or this command's (its marker); --overwrite
+        discards what is there and starts afresh."""
         meta = self.path / "study.json"
         if processes.index == 0:
+            open_folder(self.path, self.command, self.overwrite)
             self._check_existing(meta)
             if not meta.exists():
                 self.chunks_dir.mkdir(parents=True, exist_ok=True)
@@ -87,10 +72,8 @@ class StudyDir:
             if doc.get("identity_hash") != self.identity_hash:
                 raise ConfigError(
                     f"{self.path} holds a {doc.get('kind', 'study')} made from another config, seed, n or width; "
-                    "use a new --out folder (or delete that one)"
+                    "use a new --out folder or pass --overwrite to replace it"
                 )
-        elif self.path.exists() and any(self.path.iterdir()):
-            raise ConfigError(f"{self.path} exists and is not a study folder; use a new --out folder")
 
     def chunk_path(self, c: int) -> Path:
         return self.chunks_dir / f"chunk-{c:06d}.npz"

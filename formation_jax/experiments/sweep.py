@@ -75,8 +75,10 @@ def check_grid(cfg: dict, axes, base_raw) -> None:
 
 
 def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), devices=None, progress=False,
-          safety_distance=None, width=None, plot=True):
-    """Solve the grid of `config` (a path or dict) in one vmapped batch; returns the table."""
+          safety_distance=None, width=None, plot=True, overwrite=False):
+    """Solve the grid of `config` (a path or dict) in one vmapped batch; returns the table.
+    With `out`, the folder follows the output rule of formation_jax.outputs (`overwrite`
+    discards what is there)."""
     from .montecarlo_study import identity, load, write_table
     from .studies import base_of
     from .distributed import Processes
@@ -101,7 +103,8 @@ def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), device
     store = None
     if out is not None:
         ident = identity("sweep", cfg, grid=[(p, v.tolist()) for p, v in axes], width=width, safety_distance=sd)
-        store = StudyDir(out, ident, chunk=max(1, engine.block), kind="sweep").open(procs)
+        store = StudyDir(out, ident, chunk=max(1, engine.block), kind="sweep", command="sweep",
+                         overwrite=overwrite).open(procs)
     table, _timing = run_source(src, base, engine, store, processes=procs, progress=progress, desc="sweep")
     ds = to_dataset(table, attrs={"kind": "sweep", "design": base.scenario.design_name, "case": base.scenario.case,
                                   "grid": json.dumps([p for p, _ in axes]), "shape": json.dumps(list(src.shape)),

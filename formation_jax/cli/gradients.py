@@ -1,11 +1,11 @@
-"""The `sensitivity` and `tune` commands (imported by cli.py; docs/sensitivity.md).
+"""The `sensitivity` and `tune` commands (docs/sensitivity.md).
 
     formation-jax sensitivity CONFIG --metric NAME --wrt PATH [PATH ...] [--n N] --out DIR
         -> DIR/sensitivity.json, DIR/sensitivity.csv, DIR/tornado.png; prints the table
     formation-jax tune CONFIG --metric NAME --wrt PATH [PATH ...] [--n N] --out DIR
         -> DIR/tuned.toml (passes `validate`), DIR/tune.json; prints held-out before/after
 
-Every output folder is written atomically (a temporary folder renamed at the end):
+Every output folder is written whole, by the output rule of formation_jax.outputs:
 a bad input or a failed solve leaves nothing on disk.
 """
 
@@ -14,42 +14,25 @@ from __future__ import annotations
 import csv
 import json
 
-from .pipeline import write_folder
-
-EXIT_OK, EXIT_FAILED = 0, 1
-
-
-def _common(p):
-    from .outcomes import NAMES
-
-    p.add_argument("config")
-    p.add_argument("--metric", required=True, help=f"one of {', '.join(NAMES)}")
-    p.add_argument("--wrt", nargs="+", required=True, metavar="PATH", help="config paths, e.g. gains.K_d faults[0].start")
-    p.add_argument("--n", type=int, default=0, help="scenarios with perturbed initial states (default 0: the config's)")
-    p.add_argument("--mode", default="auto", help="auto (default), forward or reverse")
-    p.add_argument("--seed", type=int, default=0, help="seed of the perturbed scenarios")
-    p.add_argument("--t-final", type=float, default=None, help="shorter horizon than the config's t_final [s]")
-    p.add_argument("--out", required=True, help="output folder (replaced atomically)")
-
-
-def add_parsers(sub):
-    s = sub.add_parser("sensitivity", help="gradient and elasticities of an outcome metric w.r.t. config paths")
-    _common(s)
-    s.set_defaults(fn=cmd_sensitivity)
-    t = sub.add_parser("tune", help="minimize an outcome metric over a batch of scenarios by gradient descent")
-    _common(t)
-    t.set_defaults(n=4)
-    t.add_argument("--n-heldout", type=int, default=None, help="held-out scenarios (default: --n)")
-    t.add_argument("--steps", type=int, default=20, help="Adam steps (default 20)")
-    t.add_argument("--lr", type=float, default=0.05, help="Adam learning rate in the free coordinates (default 0.05)")
-    t.set_defaults(fn=cmd_tune)
+from .exits import EXIT_OK
+from .feedback import Feedback
 
 
 def _check_n(n):
-    from .config import ConfigError
+    from ..config import ConfigError
 
     if n < 0:
         raise ConfigError(f"--n = {n} must be >= 0 (0: the config's own scenario)")
+
+
+def _load(args, feedback):
+    from ..cases import load_scenario
+    from ..outputs import check_folder
+
+    with feedback.phase("reading the config (and loading JAX)"):
+        sc = load_scenario(args.config, args.set)
+    check_folder(args.out, args.command, args.overwrite)  # refused before the solves, not after them
+    return sc
 
 
 def format_table(res) -> str:
@@ -98,14 +81,15 @@ def tornado(res, path):
 
 
 def cmd_sensitivity(args):
-    from .experiments.sensitivity import SolveFailedError, sensitivity
+    from ..experiments.sensitivity import sensitivity
+    from ..outputs import write_folder
 
     _check_n(args.n)
-    try:
-        res = sensitivity(args.config, args.metric, args.wrt, mode=args.mode, n=args.n, seed=args.seed, t_final=args.t_final)
-    except SolveFailedError as e:
-        print(f"formation-jax: error: {e}")
-        return EXIT_FAILED
+    feedback = Feedback.for_args(args)
+    sc = _load(args, feedback)
+    what = f"{args.n} scenarios" if args.n else "the config's scenario"
+    with feedback.phase(f"differentiating {args.metric} over {what} (compiling the gradient solve first: 30-100 s)"):
+        res = sensitivity(sc, args.metric, args.wrt, mode=args.mode, n=args.n, seed=args.seed, t_final=args.t_final)
     print(format_table(res))
 
     def write(tmp):
@@ -117,31 +101,37 @@ def cmd_sensitivity(args):
             w.writerows(rows)
         tornado(res, tmp / "tornado.png")
 
-    write_folder(args.out, write)
+    write_folder(args.out, write, "sensitivity", args.overwrite)
     print(f"wrote {args.out}/sensitivity.json, sensitivity.csv, tornado.png ({res.wall_time_s:.1f} s incl. compile)")
     return EXIT_OK
 
 
 def cmd_tune(args):
-    from .cases import build_scenario, load_scenario
-    from .config import ConfigError
-    from .experiments.sensitivity import SolveFailedError, tune, tuned_config
-    from .config import dump_toml as dumps
+    from ..cases import build_scenario
+    from ..config import ConfigError
+    from ..config import dump_toml as dumps
+    from ..experiments.sensitivity import tune, tuned_config
+    from ..outputs import write_folder
 
     _check_n(args.n)
     if args.n_heldout is not None and args.n_heldout < 1:
         raise ConfigError(f"--n-heldout = {args.n_heldout} must be at least 1")
-    sc = load_scenario(args.config)
-    try:
+    feedback = Feedback.for_args(args)
+    sc = _load(args, feedback)
+    with feedback.phase(f"tuning: the held-out batch, then {args.steps} Adam steps (the first compiles: 30-100 s)") as ph:
+
+        def log(msg):
+            ph.update(f"tuning: {msg.strip()}")
+            if not feedback.enabled and not args.quiet:
+                print(msg)
+
         res = tune(sc, args.metric, args.wrt, n=args.n, n_heldout=args.n_heldout, steps=args.steps,
-                   learning_rate=args.lr, mode=args.mode, seed=args.seed, t_final=args.t_final, log=print)
-    except SolveFailedError as e:
-        print(f"formation-jax: error: {e}")
-        return EXIT_FAILED
+                   learning_rate=args.lr, mode=args.mode, seed=args.seed, t_final=args.t_final, log=log)
     cfg = tuned_config(sc, res.tuned)
     text = "# tuned by: formation-jax tune " + " ".join(
-        [args.config, "--metric", args.metric, "--wrt", *args.wrt, "--n", str(args.n), "--steps", str(args.steps),
-         "--lr", str(args.lr)] + (["--t-final", str(args.t_final)] if args.t_final else [])) + "\n" + dumps(cfg)
+        [args.config, *[f"--set {s}" for s in args.set], "--metric", args.metric, "--wrt", *args.wrt, "--n", str(args.n),
+         "--steps", str(args.steps), "--lr", str(args.lr)] + (["--t-final", str(args.t_final)] if args.t_final else [])
+    ) + "\n" + dumps(cfg)
     build_scenario(cfg, text)  # the tuned config must validate (a ConfigError here is reported, nothing written)
     rel = (res.heldout_after - res.heldout_before) / res.heldout_before
     print(f"held-out mean {res.metric} ({res.n_heldout} scenarios): {res.heldout_before:.6g} -> {res.heldout_after:.6g} "
@@ -153,7 +143,7 @@ def cmd_tune(args):
         (tmp / "tuned.toml").write_text(text)
         (tmp / "tune.json").write_text(json.dumps(res.to_json(), indent=2) + "\n")
 
-    write_folder(args.out, write)
+    write_folder(args.out, write, "tune", args.overwrite)
     print(f"wrote {args.out}/tuned.toml, tune.json ({res.wall_time_s:.1f} s incl. compile)")
     return EXIT_OK
 
