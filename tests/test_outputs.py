@@ -217,7 +217,7 @@ def test_animate_out(tmp_path, run_dir, capsys, umask027):
     from PIL import Image
 
     with Image.open(out) as im:
-        assert im.n_frames == 5
+        assert im.n_frames == len(range(0, 51, 10))
     assert main(args + ["--out", str(mine), "--overwrite"]) == 0
     assert mine.read_bytes()[:6] == b"GIF89a" and len(mine.read_bytes()) > 1000
 
@@ -229,6 +229,10 @@ def test_stiffness_json(tmp_path, cfg, capsys):
     assert (tmp_path / "report.json").read_text() == '{"mine": 1}'
     code = main(["stiffness", str(cfg), "--samples", "2", "--json", str(tmp_path)])
     one_line_refusal(capsys, code, "is a folder; give a file name")
+
+
+@pytest.mark.slow
+def test_stiffness_json_replaces_its_own_file(tmp_path, cfg):
     js = tmp_path / "s.json"
     for _ in range(2):  # the second replaces the first (its own)
         assert main(["stiffness", str(cfg), "--samples", "2", "--json", str(js)]) == 0
@@ -342,7 +346,7 @@ def test_validate_a_folder(tmp_path, capsys):
 
 def test_reproduce_only_names_no_config(capsys, tmp_path):
     code = main(["reproduce", "--only", "design9", "--out", str(tmp_path / "r")])
-    err = one_line_refusal(capsys, code, "--only 'design9': no config name in", "contains it; the names are design1_case1")
+    err = one_line_refusal(capsys, code, "--only 'design9': no config name in", "contains it; the names are design1_blackout, design1_case1")
     assert "design3_case1" in err and not (tmp_path / "r").exists()
 
 
