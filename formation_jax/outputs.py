@@ -133,13 +133,12 @@ def write_folder(outdir, fill, command: str, overwrite: bool = False) -> Path:
     return outdir
 
 
-def open_folder(path, command: str, overwrite: bool = False, keep=None) -> Path:
+def open_folder(path, command: str, overwrite: bool = False) -> Path:
     """A folder that `command` fills piece by piece (a study's chunks): check the rule,
-    discard what is there if `overwrite` (or `keep(path)` is False for our own folder),
-    create it with its marker. Returns the path."""
+    discard what is there if `overwrite` (else this command's own folder is kept, to be
+    resumed), create it with its marker. Returns the path."""
     p = Path(path)
-    there = check_folder(p, command, overwrite)
-    if there and (overwrite or (keep is not None and not keep(p))):
+    if check_folder(p, command, overwrite) and overwrite:
         _discard(p, _parent(p))
     if not p.exists():
         _parent(p)
