@@ -51,7 +51,6 @@ class Observation(eqx.Module):
         stored as floats (exact small integers): diffrax pre-fills SaveAt(fn=...) buffers
         with inf, which an integer buffer cannot hold (a RuntimeWarning on every solve)
     formation_error, path_error, path_following: as in `Control`
-    effort: sum_i |tau_i|^2 of the applied forces
     at_limit: 1 if a surge or force limit binds on any vessel, else 0
     """
 
@@ -60,7 +59,6 @@ class Observation(eqx.Module):
     formation_error: Float[Array, ""]
     path_error: Float[Array, ""]
     path_following: Float[Array, ""]
-    effort: Float[Array, ""]
     at_limit: Float[Array, ""]
 
 
@@ -116,9 +114,8 @@ def pairwise_min_distance(p):
     return d[k], jnp.stack([iu[k], ju[k]]).astype(jnp.int32)
 
 
-def observe(design, t, y) -> Observation:
-    """The Observation at (t, y) (diffrax SaveAt(fn=...) signature without args)."""
-    control, tau, _, limit = step(design, t, y)
+def observation(control, at_limit, y) -> Observation:
+    """The Observation of one evaluation of the loop (`step`'s control and at_limit) at state y."""
     d, pair = pairwise_min_distance(y["eta"][:, :2])
     return Observation(
         min_distance=d,
@@ -126,6 +123,11 @@ def observe(design, t, y) -> Observation:
         formation_error=control.formation_error,
         path_error=control.path_error,
         path_following=control.path_following,
-        effort=jnp.sum(tau**2),
-        at_limit=jnp.max(limit),
+        at_limit=jnp.max(at_limit),
     )
+
+
+def observe(design, t, y) -> Observation:
+    """The Observation at (t, y) (diffrax SaveAt(fn=...) signature without args)."""
+    control, _, _, limit = step(design, t, y)
+    return observation(control, limit, y)

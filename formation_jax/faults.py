@@ -334,16 +334,6 @@ class Faults(eqx.Module):
             on = f.estimator(t, on)
         return Sensed(links=links, estimator=on)
 
-    def first_start(self):
-        """Earliest start of a fault that touches anything (inf if none)."""
-        starts = [jnp.where(jnp.any(f.mask > 0), f.start, jnp.inf) for f in self.items]
-        return jnp.min(jnp.stack(starts)) if starts else jnp.asarray(jnp.inf)
-
-    def last_end(self):
-        """Latest end of a fault that touches anything (-inf if none; inf if one never ends)."""
-        ends = [jnp.where(jnp.any(f.mask > 0) & jnp.isfinite(f.start), f.end, -jnp.inf) for f in self.items]
-        return jnp.max(jnp.stack(ends)) if ends else jnp.asarray(-jnp.inf)
-
     @property
     def jump_times(self):
         if not self.items:

@@ -15,19 +15,8 @@ slopes of the smooth |nu| are extra states inside the error norm (`_solve`); wit
 implicit solver the run path solves the accumulators' stages apart from the Newton
 iteration (`StatesApart`), so its steps are the plain solve's.
 
-    sync_energy                  int_0^T z^T L1 z dt  (z of (3.12), all links stacked; Design 2: the
-                                 virtual vessels' z, its L1; Design 3: z_1^T L z_1 (3.148))
-    path_energy                  int_0^T q^T P q dt  (q of (3.15); Design 2 the guidance's q, P;
-                                 Design 3: int e^2 + s^2 dt of (3.125))
-    control_energy               int_0^T sum_i |tau_i|^2 dt of the applied forces
-    terminal_sync_error          z(T)^T L1 z(T)  (Design 3: z_1(T)^T L z_1(T))
-    terminal_path_error          q(T)^T P q(T)   (Design 3: e(T)^2 + s(T)^2)
-    peak_formation_error_smooth  the power mean M_p of |z|_L1 = sqrt(z^T L1 z) over the output times
-                                 weighted by the window w(t) after the first fault:
-                                 (sum_j w_j |z_j|^p / sum_j w_j)^(1/p), p = PEAK_POWER; it never
-                                 exceeds the max over the window and tends to it as p grows
-    min_distance_smooth          the power mean with exponent -p of all pairwise distances over all
-                                 output times: never below the true minimum, tends to it as p grows
+The metrics themselves (names, definitions, the reductions) live in
+metrics/smooth.py; this module is the solve that accumulates them.
 
 Where they are differentiable: everywhere the closed loop is, except
 - Algorithm 1 (angle wrapping of heading errors into [-pi, pi]): a heading error that
@@ -53,76 +42,19 @@ import jax.numpy as jnp
 import optimistix as optx
 
 from . import closed_loop
+from .metrics.smooth import NAMES, Outcomes, smooth_min_distance, smooth_peak  # noqa: F401 (NAMES: the metric names)
+from .metrics.windows import after_fault_weight
 from .vessel import Vessel
 
-PEAK_POWER = 50.0
-NAMES = (
-    "sync_energy",
-    "path_energy",
-    "control_energy",
-    "terminal_sync_error",
-    "terminal_path_error",
-    "peak_formation_error_smooth",
-    "min_distance_smooth",
-)
-
-
-class Outcomes(eqx.Module):
-    """The outcome metrics of one solve (module docstring), its status and the flag
-    that a hard (non-smooth) surge or force limit bound at an output time."""
-
-    sync_energy: jnp.ndarray
-    path_energy: jnp.ndarray
-    control_energy: jnp.ndarray
-    terminal_sync_error: jnp.ndarray
-    terminal_path_error: jnp.ndarray
-    peak_formation_error_smooth: jnp.ndarray
-    min_distance_smooth: jnp.ndarray
-    hard_limit_active: jnp.ndarray
-    success: jnp.ndarray
-    num_steps: jnp.ndarray
-
-    def as_dict(self) -> dict:
-        import numpy as np
-
-        return {k: float(np.asarray(getattr(self, k))) for k in NAMES}
-
-
 def quadratic_errors(design, signals):
-    """(sync, path) weighted squared errors of one design at one time (module docstring)."""
-    if design.name == "design3":
-        z1 = signals["z1"].reshape(-1)
-        return z1 @ design.L @ z1, signals["cross_track"] ** 2 + signals["along_track"] ** 2
-    g = design.guidance if design.name == "design2" else design
-    z = signals["z"].reshape(-1)
-    q = signals["q"]
-    return z @ g.L1 @ z, q @ g.P @ q
+    """(sync, path) weighted squared errors of one design at one time (the design's own
+    `quadratic_errors`, metrics/smooth.py)."""
+    return design.quadratic_errors(signals)
 
 
 def _hard_limit(design):
     """True if the fault chain has a hard (non-smooth) surge or force limit (static)."""
     return any(f.is_limit and not f.smooth for f in design.faults.items)
-
-
-def after_first_fault(faults, t):
-    """w(t) in [0, 1]: 0 before the first fault that touches anything, 1 after; a logistic
-    step of the fault's sharpness for a smooth fault, a step for a hard one; 1 always
-    when there is no fault."""
-    steps = []
-    for f in faults.items:
-        active = jnp.any(f.mask > 0)
-        h = jax.nn.sigmoid(f.sharpness * (t - f.start)) if f.smooth else (t >= f.start).astype(float)
-        steps.append(jnp.where(active, h, 0.0))
-    if not steps:
-        return jnp.ones_like(t)
-    any_active = jnp.any(jnp.stack([jnp.any(f.mask > 0) for f in faults.items]))
-    return jnp.where(any_active, jnp.max(jnp.stack(steps), axis=0), 1.0)
-
-
-def power_mean(x, w, p):
-    """(sum w x^p / sum w)^(1/p) of positive x, in log space (no overflow for any p)."""
-    lw = jnp.log(jnp.maximum(w, 1e-300))
-    return jnp.exp((jax.nn.logsumexp(p * jnp.log(x) + lw) - jax.nn.logsumexp(lw)) / p)
 
 
 def _pair_distances(eta):
@@ -134,6 +66,13 @@ def _sample(design, t, x):
     control, _, _, limit = closed_loop.step(design, t, x)
     sync, _ = quadratic_errors(design, control.signals)
     return sync, _pair_distances(x["eta"]), jnp.max(limit)
+
+
+def _sample_observed(design, t, x):
+    """_sample and the closed_loop.Observation at an output time (one evaluation of the loop)."""
+    control, _, _, limit = closed_loop.step(design, t, x)
+    sync, _ = quadratic_errors(design, control.signals)
+    return (sync, _pair_distances(x["eta"]), jnp.max(limit)), closed_loop.observation(control, limit, x)
 
 
 # The velocity leaves of the closed loop's state whose |.| enters the damping (B.3): the
@@ -229,7 +168,8 @@ def states_apart(solver):
     return eqx.tree_at(lambda s: s.root_finder, solver, StatesApart(rf, rf.rtol, rf.atol, rf.norm))
 
 
-def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, kink_eps=0.0, decouple=False):
+def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, kink_eps=0.0, decouple=False,
+           observe=False, window_faults=None):
     """kink_eps > 0: the slopes sign_eps(nu) of the smooth |nu| (`kink_indicator`) are
     integrated as extra states and enter the step-size controller's error norm, so the steps
     resolve every passage of a velocity through |nu| < eps. The primal barely notices those
@@ -240,7 +180,12 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     decouple=True (the run path with an implicit solver, `trajectory_and_outcomes`): the
     implicit stages' Newton iteration runs on the closed loop's state alone and the
     accumulators' stages are solved for after it (`StatesApart`), so the steps are those of
-    the plain solve (docs/sensitivity.md)."""
+    the plain solve (docs/sensitivity.md).
+
+    observe=True: the closed_loop.Observation at the output times is kept as well (in
+    place of the trajectory; a study's safety metrics, metrics/safety.py).
+    window_faults: the fault chain whose window weights the smooth peak (default the
+    design's own; a study's healthy twin is weighted by its faulty scenario's window)."""
     from .simulate import _diffeqsolve
 
     ts = jnp.asarray(ts, dtype=float)
@@ -249,6 +194,8 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
         Y0["kink"] = {k: KINK_SCALE * kink_indicator(jnp.asarray(y0[k]), kink_eps) for k in VELOCITIES if k in y0}
 
     def at_ts(t, Y, args):
+        if observe:
+            return _sample_observed(design, t, Y["x"])
         s = _sample(design, t, Y["x"])
         return (s, Y["x"]) if keep_trajectory else (s, None)
 
@@ -262,10 +209,9 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
                        wrap_solver=states_apart if decouple else None)
     ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
     acc, sync_T, path_T = acc[-1], sync_T[-1], path_T[-1]
-    w = after_first_fault(design.faults, ts)
-    tiny = jnp.finfo(ts.dtype).tiny
-    peak = jnp.sqrt(power_mean(sync_t + tiny, w, PEAK_POWER / 2.0))  # (mean w (|z|^2)^(p/2))^(1/p)
-    dmin = power_mean(dist_t.reshape(-1), jnp.ones(dist_t.size), -PEAK_POWER) if dist_t.shape[-1] else jnp.inf
+    w = after_fault_weight(design.faults if window_faults is None else window_faults, ts)
+    peak = smooth_peak(sync_t, w)
+    dmin = smooth_min_distance(dist_t)
     from .simulate import _all_finite
 
     ok = (sol.result == diffrax.RESULTS.successful) & _all_finite(acc) & _all_finite(sync_t)
@@ -283,6 +229,18 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
         num_steps=sol.stats["num_steps"],
     )
     return out, xs, sol
+
+
+def solve_observed(design, y0, ts, settings, window_faults=None):
+    """(Outcomes, closed_loop.Observation series at ts, final state, diffrax solution) of
+    one solve, on the run path's steps (an implicit solver's accumulators solved apart,
+    as `trajectory_and_outcomes`): what a study keeps of a scenario. Pure (vmap it)."""
+    from .simulate import IMPLICIT_SOLVERS
+
+    out, obs, sol = _solve(design, y0, ts, settings, None, False, observe=True, window_faults=window_faults,
+                           decouple=settings.solver in IMPLICIT_SOLVERS)
+    final = jax.tree_util.tree_map(lambda x: x[-1], sol.ys[1][2])
+    return out, obs, final, sol
 
 
 def solve_outcomes(design, y0, ts, settings, adjoint=None, kink_eps=0.0) -> Outcomes:

@@ -93,7 +93,7 @@ class Trajectory(eqx.Module):
 
 
 class RunSummary(eqx.Module):
-    """What a batch keeps of one scenario: solver status, final state, safety metrics."""
+    """What a batch keeps of one scenario: solver status, final state, its metrics."""
 
     success: jnp.ndarray
     result: Any  # diffrax RESULTS
@@ -102,6 +102,7 @@ class RunSummary(eqx.Module):
     num_rejected_steps: jnp.ndarray
     final_state: Any
     summary: Any  # metrics.SafetySummary
+    outcomes: Any = None  # metrics.Outcomes
 
 
 def _diffeqsolve(design, y0, ts, settings, t0, saveat, progress=False, adjoint=None, vector_field=None, norm=None,
@@ -156,20 +157,23 @@ def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, 
 
 
 def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), safety_distance=10.0,
-                  coordination_threshold=0.1, after=None, t0=None) -> RunSummary:
-    """Integrate and keep only the safety summary (metrics.summarize) and the final state.
-
-    The closed loop's Observation is saved at `ts` through SaveAt(fn=...), so memory per
-    scenario is a few scalars per output time; nothing else of the trajectory is kept.
-    Pure: vmap it over scenarios (experiments.montecarlo)."""
-    from .metrics import summarize
+                  coordination_threshold=0.1, window=None, healthy_of=None) -> RunSummary:
+    """Integrate and keep only the metrics (metrics.SafetySummary and metrics.Outcomes) and
+    the final state: the closed loop's Observation is saved at `ts` through SaveAt(fn=...)
+    and the outcome integrals are accumulated as extra states (outcomes.solve_observed), so
+    memory per scenario is a few scalars per output time; nothing else of the trajectory
+    is kept. `window` (a metrics.FaultWindow; default the design's own) says where the
+    after-fault metrics start; `healthy_of`: the faulty design whose window a healthy twin
+    is measured over. Pure: vmap it over scenarios (experiments.montecarlo)."""
+    from .metrics import fault_window, summarize
+    from .outcomes import solve_observed
 
     ts = jnp.asarray(ts, dtype=float)
-    saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=design.observe), diffrax.SubSaveAt(t1=True)])
-    sol = _diffeqsolve(design, y0, ts, settings, t0, saveat)
-    obs, final = sol.ys
-    final = jax.tree_util.tree_map(lambda x: x[-1], final)
-    ok = (sol.result == diffrax.RESULTS.successful) & _all_finite(final) & _all_finite(obs.min_distance)
+    window_faults = None if healthy_of is None else healthy_of.faults
+    if healthy_of is not None and window is None:
+        window = fault_window(healthy_of.faults)
+    outcomes, obs, final, sol = solve_observed(design, y0, ts, settings, window_faults=window_faults)
+    ok = outcomes.success & _all_finite(final) & _all_finite(obs.min_distance)
     return RunSummary(
         success=ok,
         result=sol.result,
@@ -177,7 +181,8 @@ def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), s
         num_steps=sol.stats["num_steps"],
         num_rejected_steps=sol.stats["num_rejected_steps"],
         final_state=final,
-        summary=summarize(ts, obs, design.faults, safety_distance, coordination_threshold, after),
+        summary=summarize(ts, obs, design.faults, safety_distance, coordination_threshold, window),
+        outcomes=outcomes,
     )
 
 

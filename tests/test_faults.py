@@ -390,11 +390,17 @@ def test_batched_safety_summaries_equal_those_of_the_single_solves(solves):
         ref = metrics.summarize(TS, simulate.observations(d, single[k]), d.faults).as_dict()
         got = jax.tree_util.tree_map(lambda x: x[i], out.summary).as_dict()
         for key in ref:
-            assert got[key] == pytest.approx(ref[key], rel=1e-6, abs=1e-9), (k, key)
+            assert got[key] == pytest.approx(ref[key], rel=1e-6, abs=1e-9, nan_ok=True), (k, key)
         per[k] = got
     assert per["healthy"]["time_at_limit"] == 0.0 and per["blackout"]["time_at_limit"] == 0.0
     assert per["surge"]["time_at_limit"] > 5.0  # the limit binds for a while
-    assert per["blackout"]["control_effort"] != pytest.approx(per["healthy"]["control_effort"], rel=1e-3)
+    energy = np.asarray(out.outcomes.control_energy)
+    assert energy[1] != pytest.approx(energy[0], rel=1e-3)  # the blackout changes the control energy
+    # no fault, no after-fault metrics (NaN: "no fault"); the blackout's window starts at its start
+    for key in ("fault_start", "min_distance_after_fault", "peak_formation_error_after_fault", "recoordination_time"):
+        assert math.isnan(per["healthy"][key]), key
+    assert per["blackout"]["fault_start"] == T_BLACKOUT and per["surge"]["fault_start"] == 0.0
+    assert per["blackout"]["min_distance_after_fault"] >= per["blackout"]["min_distance"]
 
 
 def kinetic_energy(M, nu):
@@ -553,7 +559,6 @@ def synthetic():
         formation_error=jnp.array([9.0, 4.0, 3.0, 6.0, 2.0, 0.2, 0.05, 0.01]),
         path_error=jnp.array([7.0, 1.0, 0.5, 2.5, 1.0, 1.0, 1.0, 1.0]),
         path_following=jnp.array([0.0, 0.1, 0.3, 0.6, 0.2, 0.1, 0.1, 0.1]),
-        effort=jnp.arange(8.0),
         at_limit=jnp.array([0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0]),
     )
     return ts, obs
@@ -571,25 +576,48 @@ def test_safety_summary_by_hand():
     # from t_ref = 4 s: |z| = 2, 0.2 (>= 0.1), then 0.05, 0.01: settled from t = 6 s, 2 s after the fault's end
     assert s["recoordination_time"] == 2.0
     assert s["path_following_entered"] is True  # 0.6 at t = 3
-    assert s["control_effort"] == 24.5  # trapezoid of 0, 1, ..., 7 over 1-s steps
     assert s["time_at_limit"] == 3.0  # on at 2, 3, 4 s: 0.5 + 1 + 1 + 0.5
+    assert s["fault_start"] == 2.0
+    assert s["min_distance_after_fault"] == 8.0 and s["min_distance_after_fault_time"] == 4.0
+    assert s["min_distance_after_fault_pair"] == [1, 3] and s["collision_after_fault"] is True
     assert metrics.summarize(ts, obs, faults, safety_distance=5.0).as_dict()["collision"] is False
+    # a fault from 5 s: the whole run's closest approach (8 m at 4 s) came before it
+    s = metrics.summarize(ts, obs, F.Faults((F.blackout([0, 1, 0], start=5.0),)), safety_distance=8.5).as_dict()
+    assert s["min_distance"] == 8.0 and s["collision"] is True
+    assert s["min_distance_after_fault"] == 9.0 and s["min_distance_after_fault_time"] == 5.0
+    assert s["min_distance_after_fault_pair"] == [1, 3] and s["collision_after_fault"] is False
+    assert s["peak_formation_error_after_fault"] == 0.2
+
+
+AFTER_FAULT = ("fault_start", "min_distance_after_fault", "min_distance_after_fault_time", "collision_after_fault",
+               "peak_formation_error_after_fault", "peak_path_error_after_fault", "recoordination_time")
+
+
+def same(a: dict, b: dict) -> bool:
+    """Equal metric dicts, NaN equal to NaN."""
+    return a.keys() == b.keys() and all(np.array_equal(np.asarray(a[k], float), np.asarray(b[k], float), equal_nan=True)
+                                        for k in a)
 
 
 def test_safety_summary_edge_cases_by_hand():
     ts, obs = synthetic()
-    # no fault: the window starts at `after` (3 s); recoordination counted from there: settled from 6 s
-    s = metrics.summarize(ts, obs, F.NoFaults(), after=3.0).as_dict()
+    # no fault: no after-fault metrics (NaN, "no fault"), not the whole run's values
+    s = metrics.summarize(ts, obs, F.NoFaults()).as_dict()
+    for key in AFTER_FAULT:
+        assert math.isnan(s[key]), key
+    assert all(math.isnan(x) for x in s["min_distance_after_fault_pair"])
+    assert s["min_distance"] == 8.0 and s["collision"] is True  # the whole-run metrics are there
+    # a healthy twin measured over its faulty scenario's window (from 3 s; recovery counted from 3 s)
+    s = metrics.summarize(ts, obs, F.NoFaults(), window=metrics.FaultWindow(jnp.asarray(3.0), jnp.asarray(3.0))).as_dict()
     assert s["peak_formation_error_after_fault"] == 6.0 and s["peak_path_error_after_fault"] == 2.5
-    assert s["recoordination_time"] == 3.0
-    s = metrics.summarize(ts, obs, F.NoFaults()).as_dict()  # default: the whole run
-    assert s["peak_formation_error_after_fault"] == 9.0 and s["recoordination_time"] == 6.0
+    assert s["recoordination_time"] == 3.0 and s["min_distance_after_fault"] == 8.0
     # a permanent fault from 4.5 s: t_ref = t_fault = 4.5; already 0.2 >= 0.1 at 5 s -> settled from 6 s
     s = metrics.summarize(ts, obs, F.Faults((F.blackout([0, 1, 0], start=4.5),))).as_dict()
     assert s["recoordination_time"] == 1.5 and s["peak_formation_error_after_fault"] == 0.2
     # never settles: above the threshold at the last output time
     never = eqx.tree_at(lambda o: o.formation_error, obs, obs.formation_error.at[-1].set(0.5))
-    assert math.isinf(metrics.summarize(ts, never, F.NoFaults()).as_dict()["recoordination_time"])
+    blackout = F.Faults((F.blackout([0, 1, 0], start=2.0, end=4.0),))
+    assert math.isinf(metrics.summarize(ts, never, blackout).as_dict()["recoordination_time"])
     # a fault that has not ended by the end of the run: not re-coordinated within it
     late = F.Faults((F.blackout([0, 1, 0], start=2.0, end=50.0),))
     assert math.isinf(metrics.summarize(ts, obs, late).as_dict()["recoordination_time"])
@@ -598,7 +626,7 @@ def test_safety_summary_edge_cases_by_hand():
     assert metrics.summarize(ts, obs, early).as_dict()["recoordination_time"] == 0.0
     # an inert fault (empty mask) counts as none
     inert = F.Faults((F.blackout([0, 0, 0], start=2.0, end=4.0),))
-    assert metrics.summarize(ts, obs, inert).as_dict() == metrics.summarize(ts, obs, F.NoFaults()).as_dict()
+    assert same(metrics.summarize(ts, obs, inert).as_dict(), metrics.summarize(ts, obs, F.NoFaults()).as_dict())
     # below 0.5 everywhere: the path-following phase was not entered
     pf = eqx.tree_at(lambda o: o.path_following, obs, jnp.full(8, 0.49))
     assert metrics.summarize(ts, pf, F.NoFaults()).as_dict()["path_following_entered"] is False
@@ -613,7 +641,8 @@ def test_safety_summary_is_pure_jax_and_batches():
     np.testing.assert_array_equal(s.min_distance, [8.0, 3.0])
     np.testing.assert_array_equal(s.min_distance_time, [4.0, 1.0])
     np.testing.assert_array_equal(s.min_distance_pair, [[1, 3], [1, 2]])
-    np.testing.assert_array_equal(s.recoordination_time, [2.0, 6.0])  # the second chain is inert
+    np.testing.assert_array_equal(s.recoordination_time, [2.0, np.nan])  # the second chain is inert: no fault
+    np.testing.assert_array_equal(s.min_distance_after_fault, [8.0, np.nan])
 
 
 # ------------------------------------------------------------------ one implementation of the safety metrics
@@ -645,7 +674,7 @@ def test_pipeline_safety_metrics_equal_the_reduction_inside_solve_summary():
     batch = rs.summary.as_dict()
     assert bool(rs.success) and set(report) == set(metrics.SUMMARY_FIELDS)
     for key, value in report.items():
-        assert batch[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        assert batch[key] == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), key
     # and the numbers are those of the saved trajectory: an independent NumPy minimum distance
     p = np.asarray(traj.ys["eta"])[:, :, :2]
     d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1) + np.where(np.eye(3, dtype=bool), np.inf, 0.0)
@@ -653,5 +682,5 @@ def test_pipeline_safety_metrics_equal_the_reduction_inside_solve_summary():
     assert report["min_distance"] == pytest.approx(d.min(), rel=1e-12)
     assert report["min_distance_time"] == float(np.asarray(traj.ts)[k])
     assert sorted(report["min_distance_pair"]) == sorted((np.array(np.unravel_index(np.argmin(d[k]), (3, 3))) + 1).tolist())
-    assert report["time_at_limit"] > 1.0 and report["control_effort"] > 0.0  # the surge limit bound for a while
+    assert report["time_at_limit"] > 1.0 and float(rs.outcomes.control_energy) > 0.0  # the surge limit bound for a while
     assert report["peak_formation_error_after_fault"] > 0.0

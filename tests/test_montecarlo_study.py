@@ -20,6 +20,7 @@ from formation_jax.config import dump_toml as dumps
 from formation_jax.configpath import set_path
 from formation_jax.experiments.montecarlo_study import montecarlo
 from formation_jax.experiments.statistics import wilson_interval
+from formation_jax.metrics import table as metric_table
 
 ROOT = Path(__file__).resolve().parent.parent
 N = 10
@@ -42,6 +43,20 @@ def study_config():
         ],
     }
     return cfg
+
+
+AFTER_FAULT = ("fault_start", "min_distance_after_fault", "min_distance_after_fault_time", "min_distance_after_fault_pair_1",
+               "collision_after_fault", "peak_formation_error_after_fault", "peak_path_error_after_fault",
+               "recoordination_time")
+
+
+def assert_row_equals_run(ds, i, m):
+    """Every metric column of a study or sweep table (row i) equals the single run's metrics.json."""
+    row = metric_table.from_metrics(m)
+    assert set(row) == set(metric_table.columns())
+    for c, v in row.items():
+        got = float(ds[c].values[i])
+        assert got == pytest.approx(v, rel=1e-6, abs=1e-9, nan_ok=True), c
 
 
 def write_config(path, cfg):
@@ -92,7 +107,8 @@ def test_table_columns_and_values(reference):
     for c in ("initial.eta[0,0]", "initial.eta[2,2]", "faults[0].vessels", "faults[0].start",
               "gains.potential.a", "min_distance", "min_distance_time", "min_distance_pair_1", "collision",
               "peak_formation_error_after_fault", "peak_path_error_after_fault", "recoordination_time",
-              "control_effort", "time_at_limit", "success", "num_steps", "num_rejected_steps", "reason"):
+              "control_energy", "time_at_limit", "success", "num_steps", "num_rejected_steps", "reason",
+              *metric_table.columns()):
         assert c in ds, c
     assert ds["success"].values.all() and (ds["reason"].values == "").all()
     assert set(ds["faults[0].vessels"].values) <= {"[1]", "[2]", "[3]", "[]"}
@@ -115,8 +131,16 @@ def test_table_columns_and_values(reference):
     i = int(np.argmin(ds["min_distance"].values))
     assert [w.name for w in worst] == [f"01_scenario{i:06d}"]
     m = json.loads((worst[0] / "metrics.json").read_text())
-    assert m["min_distance"] == pytest.approx(float(ds["min_distance"].values[i]), rel=1e-4)
+    assert_row_equals_run(ds, i, m)
     assert load_nc(worst[0] / "trajectory.nc")["eta"].shape == (11, 3, 3)
+    # healthy scenarios (the inert fault, vessels = []): no after-fault metrics, empty CSV cells
+    healthy = ds["faults[0].vessels"].values == "[]"
+    assert healthy.any() and (~healthy).any()
+    for c in AFTER_FAULT:
+        assert np.isnan(ds[c].values[healthy]).all(), c
+        assert not np.isnan(ds[c].values[~healthy]).any(), c
+        assert df[c][healthy].isna().all(), c  # an empty cell
+    np.testing.assert_array_equal(ds["fault_start"].values[~healthy], ds["faults[0].start"].values[~healthy])
     rep = (out / "report.md").read_text()
     assert "10 of 10 scenarios solved" in rep and "figures/histograms.png" in rep
     for f in ("histograms.png", "collision_rates.png", "scatter.png", "worst_north_east.png"):
@@ -259,7 +283,7 @@ def test_failed_scenario_is_flagged_and_isolated(reference):
     assert reasons[1] == "max_steps_reached" and reasons[0] == reasons[2] == ""
     assert reasons[3] != ""
     assert np.isnan(bad["metrics"]["min_distance"][[1, 3]]).all()
-    for k in ("min_distance", "peak_formation_error_after_fault", "control_effort"):
+    for k in metric_table.columns():
         np.testing.assert_array_equal(bad["metrics"][k][[0, 2]], good["metrics"][k][[0, 2]])
     assert bad["num_steps"][1] == 3000
 
@@ -364,8 +388,9 @@ def test_sweep_grid_point_equals_the_single_run(reference, tmp_path, capsys):
     single = set_path(set_path(cfg, "gains.potential.a", 4000.0), "gains.K_d[0]", 5e4)
     single.pop("montecarlo")
     m = run(build_scenario(single, dumps(single))).metrics
-    for k in ("peak_formation_error_after_fault", "peak_path_error_after_fault", "min_distance", "control_effort"):
-        assert row[k] == pytest.approx(m[k], rel=1e-5), k
+    assert_row_equals_run(load_nc(out / "sweep.nc"), 2, m)
+    for k in metric_table.columns():  # the CSV holds the same numbers (NaN: an empty cell)
+        assert row[k] == pytest.approx(float(load_nc(out / "sweep.nc")[k].values[2]), rel=1e-15, nan_ok=True), k
     # the neighbouring grid points differ by much more than that
     assert abs(df.iloc[0]["peak_formation_error_after_fault"] - m["peak_formation_error_after_fault"]) > 1e-2 * m["peak_formation_error_after_fault"]
 
@@ -376,3 +401,66 @@ def test_sweep_bad_grid(tmp_path, capsys):
     assert "gains.potential.aa is not a known key" in capsys.readouterr().err
     assert main(["sweep", str(path), "--grid", "gains.potential.a=5:2:2", "--out", str(tmp_path / "o")]) == 2
     assert "low = 5 is above high = 2" in capsys.readouterr().err
+
+
+# ------------------------------------------------------- after the fault, against healthy
+@pytest.mark.slow
+def test_after_fault_metrics_and_the_healthy_twin(tmp_path):
+    """Faults after the start-up transient (30-40 s of 60 s): the after-fault metrics of the
+    faulty scenarios differ from the whole-run ones and from their healthy twins (measured
+    over the same window); a healthy scenario's after-fault cells are empty; the report
+    names the faults and the varied entries."""
+    cfg = study_config()
+    cfg["simulation"].update(t_final=60.0, dt_save=2.0)
+    cfg["montecarlo"] = {
+        "seed": 3, "width": 6, "chunk": 6, "safety_distance": 20.0, "worst": 0, "compare_healthy": True,
+        "worst_metric": "peak_formation_error_after_fault_vs_healthy",
+        "vary": [
+            {"path": "faults[0].vessels", "dist": "choice", "values": [[1], [2], []]},
+            {"path": "faults[0].start", "dist": "uniform", "low": 30.0, "high": 40.0},
+            {"path": "initial.eta", "dist": "normal", "std": [2.0, 2.0, 0.02], "add": True},
+        ],
+    }
+    out = tmp_path / "mc"
+    ds = montecarlo(cfg, 6, out)
+    assert ds["success"].values.all()
+    healthy = ds["faults[0].vessels"].values == "[]"
+    assert healthy.any() and (~healthy).any(), ds["faults[0].vessels"].values
+    f = ~healthy
+    # the window starts at the sampled fault time
+    np.testing.assert_array_equal(ds["fault_start"].values[f], ds["faults[0].start"].values[f])
+    # the whole run's closest approach is the start-up transient, before any fault
+    assert np.all(ds["min_distance_time"].values < 30.0)
+    assert np.all(ds["min_distance_after_fault"].values[f] > ds["min_distance"].values[f])
+    # a blackout makes the formation error larger than the same scenario's healthy twin over the same window
+    peak, twin = ds["peak_formation_error_after_fault"].values, ds["peak_formation_error_after_fault_healthy"].values
+    assert np.all(np.isfinite(twin[f])) and np.all(peak[f] > twin[f] * 1.05), (peak[f], twin[f])
+    np.testing.assert_allclose(ds["peak_formation_error_after_fault_vs_healthy"].values[f], peak[f] - twin[f])
+    # a scenario without a fault is its own healthy twin: the whole-run metrics agree, the differences are 0
+    np.testing.assert_allclose(ds["sync_energy_vs_healthy"].values[healthy], 0.0, atol=1e-9)
+    for c in AFTER_FAULT + ("peak_formation_error_after_fault_healthy", "peak_formation_error_after_fault_vs_healthy"):
+        assert np.isnan(ds[c].values[healthy]).all(), c
+    # the report says what was studied
+    rep = (out / "report.md").read_text()
+    assert "## What was studied" in rep and "n = 6, seed 3" in rep and '"test study"' in rep
+    assert '`faults[0]`: blackout, vessels = [1] (varied, below), start = 5.0 (varied, below)' in rep
+    for it in cfg["montecarlo"]["vary"]:
+        assert f"`{it['path']}`" in rep, it["path"]
+    assert "uniform from 30 to 40" in rep and 'one of [1], [2], []' in rep
+    assert "the closest approach of the whole run came before the fault" in rep
+    assert "healthy twin" in rep
+
+
+def test_report_names_ties_and_degenerate_columns():
+    """No solve: the report's helpers on hand-made columns."""
+    from formation_jax.experiments.montecarlo_report import column_state, tie_note
+
+    assert column_state([np.nan, np.nan]) == ("empty", pytest.approx(np.nan, nan_ok=True))
+    assert column_state([80.55, np.nan, 80.55]) == ("constant", 80.55)
+    assert column_state([1.0, 2.0])[0] == "varies"
+    # the issue's study: min_distance 80.55 m in all 32 scenarios, the "3 worst" by index
+    assert tie_note(np.full(32, 80.55), np.full(3, 80.55), "min_distance") == (
+        "All 3 tie at `min_distance` = 80.55 (32 scenarios share that value): their order is by scenario index, "
+        "not by severity.")
+    assert tie_note([1.0, 2.0, 2.0, 3.0], [1.0, 2.0], "m").startswith("The last of them ties with 1 scenario(s) not listed")
+    assert tie_note([1.0, 2.0, 3.0], [1.0, 2.0], "m") == ""

@@ -197,9 +197,8 @@ def test_run_writes_the_outcome_metrics_from_the_same_solve():
                                              rel=1e-6)
     assert m["path_energy"] == pytest.approx(np.trapezoid(np.einsum("ti,ij,tj->t", qf, np.asarray(sc.design.P), qf), fine),
                                              rel=1e-6)
-    # control_effort is the trapezoid of the same integrand on the 1 s output grid (1.6e-3 off
-    # here); on the 0.01 s grid:
-    assert m["control_energy"] == pytest.approx(m["control_effort"], rel=1e-2)
+    # control_energy is the project's one control-effort metric; the trapezoid of its integrand
+    # on the 0.01 s grid agrees:
     tau = np.asarray(sig["tau"]).reshape(len(fine), -1)
     assert m["control_energy"] == pytest.approx(np.trapezoid(np.sum(tau**2, axis=1), fine), rel=1e-6)
     assert m["terminal_sync_error"] == pytest.approx(zLz[-1], rel=1e-10)

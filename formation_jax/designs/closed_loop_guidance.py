@@ -231,6 +231,10 @@ class ClosedLoopGuidance(Design):
             path_following=c["signals"]["sigma2"] * c["signals"]["beta"],
         )
 
+    def quadratic_errors(self, signals):
+        """The guidance system's (virtual vessels') z^T L1 z and q^T P q."""
+        return self.guidance.quadratic_errors(signals)
+
     @property
     def n_links(self):
         return self.guidance.n_links

@@ -29,6 +29,11 @@ class Design(eqx.Module):
     def control(self, t, y, sensed):
         """closed_loop.Control at (t, y), given what the faults let through (`faults.Sensed`)."""
 
+    @abc.abstractmethod
+    def quadratic_errors(self, signals):
+        """(sync, path): the weighted squared synchronization and path errors at one time from
+        `control`'s signals, the integrands of the outcome metrics (metrics/smooth.py)."""
+
     @property
     @abc.abstractmethod
     def n_links(self) -> int:

@@ -293,6 +293,11 @@ class GroupAgreement(Design):
             path_following=sig["sigma2"] * sig["beta"],
         )
 
+    def quadratic_errors(self, signals):
+        """(z^T L1 z, q^T P q) of z (3.12), all links stacked, and q (3.15)."""
+        z = signals["z"].reshape(-1)
+        return z @ self.L1 @ z, signals["q"] @ self.P @ signals["q"]
+
     def damping_gains(self, eta):
         """K_d as it acts on zeta_i: K_di (body frame) or R(psi_i)^T K_di R(psi_i) (Earth frame)."""
         if self.damping_frame == "earth":

@@ -361,6 +361,11 @@ class LosManeuvering(Design):
             path_following=fr.sigma1,
         )
 
+    def quadratic_errors(self, signals):
+        """(z_1^T L z_1 of (3.148), e^2 + s^2 of (3.125))."""
+        z1 = signals["z1"].reshape(-1)
+        return z1 @ self.L @ z1, signals["cross_track"] ** 2 + signals["along_track"] ** 2
+
     @property
     def n_links(self):
         return self.r

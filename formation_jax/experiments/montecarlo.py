@@ -77,54 +77,41 @@ def status(traj) -> dict:
     }
 
 
-def fault_time(design):
-    """The earliest start among the design's faults, whether or not they touch a vessel
-    (inf without faults): the window of the after-fault metrics, so that a scenario
-    whose sampled fault is inert (vessels = []) is measured over the same window as
-    one whose fault acts."""
-    items = getattr(getattr(design, "faults", None), "items", ())
+def without_faults(design):
+    """The same scenario healthy: every fault's mask zeroed (the same pytree structure, so
+    the healthy twin runs in the same compiled, vmapped solve)."""
+    items = design.faults.items
     if not items:
-        return None
-    return jnp.min(jnp.stack([jnp.asarray(f.start, float) for f in items]))
+        return design
+    return eqx.tree_at(lambda d: [f.mask for f in d.faults.items], design, [jnp.zeros_like(f.mask) for f in items])
 
 
 class StudySummary(eqx.Module):
-    """One scenario's solve and its safety summary (simulate.solve_summary, accumulated
-    during the solve: memory per scenario does not grow with the output times):
-    {success, result_code, num_steps, num_rejected_steps, "metrics": {name: scalar},
-    "final": the state at the end}. Metrics are named by metrics.SUMMARY_FIELDS, the
-    pair as min_distance_pair_1/2, booleans as 0/1 (NaN where the solve failed)."""
+    """One scenario's solve and its metrics (simulate.solve_summary: the safety metrics
+    from the Observations and the outcome metrics accumulated during the solve; memory
+    per scenario does not grow with the output times): {success, result_code, num_steps,
+    num_rejected_steps, "metrics": {column: scalar} (metrics.table), "final": the state at
+    the end}, NaN where the solve failed. healthy=True: the scenario is solved a second
+    time without its faults in the same lane (the healthy twin, measured over the
+    scenario's fault window) and the table gains NAME_healthy and NAME_vs_healthy."""
 
     coordination_threshold: float = eqx.field(static=True, default=0.1)
+    healthy: bool = eqx.field(static=True, default=False)
 
     def __call__(self, design, y0, ts, settings, safety_distance):
-        from ..metrics import SUMMARY_FIELDS
+        from ..metrics import table
         from ..simulate import solve_summary
 
         rs = solve_summary(design, y0, ts, settings, safety_distance=safety_distance,
-                           coordination_threshold=self.coordination_threshold, after=fault_time(design))
-        m = {}
-        for name in SUMMARY_FIELDS:
-            v = getattr(rs.summary, name)
-            if name == "min_distance_pair":
-                m["min_distance_pair_1"], m["min_distance_pair_2"] = v[0].astype(float), v[1].astype(float)
-            else:
-                m[name] = jnp.asarray(v).astype(float)
-        return {"success": rs.success, "result_code": rs.result_code, "num_steps": rs.num_steps,
+                           coordination_threshold=self.coordination_threshold)
+        m = table.row(rs.summary, rs.outcomes)
+        ok = rs.success
+        if self.healthy:
+            hs = solve_summary(without_faults(design), y0, ts, settings, safety_distance=safety_distance,
+                               coordination_threshold=self.coordination_threshold, healthy_of=design)
+            m = table.with_healthy(m, {k: jnp.where(hs.success, v, jnp.nan) for k, v in table.row(hs.summary, hs.outcomes).items()})
+        return {"success": ok, "result_code": rs.result_code, "num_steps": rs.num_steps,
                 "num_rejected_steps": rs.num_rejected_steps, "metrics": m, "final": rs.final_state}
-
-
-def summary_fields(design=None) -> list[str]:
-    """The metric columns of a study table (metrics.SUMMARY_FIELDS, the pair as two columns)."""
-    from ..metrics import SUMMARY_FIELDS
-
-    out = []
-    for name in SUMMARY_FIELDS:
-        out += ["min_distance_pair_1", "min_distance_pair_2"] if name == "min_distance_pair" else [name]
-    return out
-
-
-PEAK_FORMATION = "peak_formation_error_after_fault"
 
 
 class TrajectorySummary(eqx.Module):
@@ -158,10 +145,6 @@ def failure_reasons(success, result_code) -> list[str]:
 def combine(static, arrays):
     """vary for stacked scenarios: the scenario's arrays into the shared static skeleton."""
     return eqx.combine(arrays, static)
-
-
-def take(vary, base, param):
-    return vary(base, param)
 
 
 def _leaf_arrays(tree):

@@ -1,25 +1,31 @@
 """report.md and its figures for a Monte Carlo study table.
 
-Sections: the study (config, n, seed, safety distance, what varied); the solves
-(successes, failures by reason); the collision rate with its 95 % Wilson interval
-overall, per value of every choice parameter (e.g. the failing vessel) and per
-fault-time bin; histograms of the minimum distance and the peak formation error;
-the parameter with the largest rank correlation with the worst metric against it;
-the K worst scenarios (table, north-east plots, links to their run folders).
-Figures go to DIR/figures/, linked with relative paths.
+Sections: what was studied (the base config and its title, every fault of it with its
+parameters, every varied entry with its distribution, n, seed, safety distance); the
+solves (successes, failures by reason); the collision rate with its 95 % Wilson
+interval, over the whole run and after the fault, overall, per value of every choice
+parameter (e.g. the failing vessel) and per fault-time bin; the distributions of the
+distances and the peak errors (after the fault; relative to the healthy twin when the
+study has one); the parameter with the largest rank correlation with the worst metric;
+the K worst scenarios (their sampled values, north-east plots, links to their run
+folders). The report says so where a column is constant (no figure then), empty (no
+scenario had a fault) or where the worst scenarios tie, instead of drawing empty
+figures or ranking ties. Figures go to DIR/figures/, linked with relative paths.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
-from .montecarlo import PEAK_FORMATION
+from ..metrics import table as metric_table
 from .statistics import rate, spearman
 from .studystore import atomic_write_text
 
 N_TIME_BINS = 5
+PEAK = "peak_formation_error_after_fault"
 
 
 def _compact(a) -> str:
@@ -36,30 +42,66 @@ def _pct(x: float) -> str:
 
 def _fmt_rate(r: dict) -> str:
     if not r["n"]:
-        return "n/a (no successful solve)"
+        return "n/a (no scenario)"
     return f"{r['k']}/{r['n']} = {_pct(r['rate'])} % (95 % Wilson interval {_pct(r['lo'])} to {_pct(r['hi'])} %)"
 
 
-def group_rates(ds, column: str) -> list[tuple[str, dict]]:
+def _label(name: str) -> str:
+    u = metric_table.unit(name)
+    return f"{name} [{u}]" if u else name
+
+
+def group_rates(ds, column: str, flag: str = "collision") -> list[tuple[str, dict]]:
     col = ds[column].values
     out = []
     for v in sorted(set(col.tolist()), key=str):
-        out.append((str(v), rate(ds["collision"].values[col == v])))
+        out.append((str(v), rate(ds[flag].values[col == v])))
     return out
 
 
-def time_bin_rates(ds, column: str, edges) -> list[tuple[str, dict]]:
+def time_bin_rates(ds, column: str, edges, flag: str = "collision") -> list[tuple[str, dict]]:
     t = ds[column].values.astype(float)
     out = []
     for k in range(len(edges) - 1):
         lo, hi = edges[k], edges[k + 1]
         sel = (t >= lo) & ((t < hi) | ((k == len(edges) - 2) & (t <= hi)))
-        out.append((f"[{lo:g}, {hi:g}{']' if k == len(edges) - 2 else ')'} s", rate(ds["collision"].values[sel])))
+        out.append((f"[{lo:g}, {hi:g}{']' if k == len(edges) - 2 else ')'} s", rate(ds[flag].values[sel])))
     return out
 
 
+def column_state(v) -> tuple[str, float]:
+    """('empty' | 'constant' | 'varies', value): how a metric column of the successful
+    scenarios looks (NaN: no value, e.g. no fault)."""
+    v = np.asarray(v, float)
+    v = v[~np.isnan(v)]
+    if v.size == 0:
+        return "empty", float("nan")
+    if np.all(v == v[0]):
+        return "constant", float(v[0])
+    return "varies", float("nan")
+
+
+def tie_note(values, worst, metric: str) -> str:
+    """A sentence when the worst scenarios tie (all of them, or the last with unlisted
+    ones), else "". values: the metric over the successful scenarios; worst: the listed ones."""
+    values = np.asarray(values, float)
+    worst = np.asarray(worst, float)
+    if worst.size == 0:
+        return ""
+    tied = int(np.sum(values == worst[-1]))
+    listed = int(np.sum(worst == worst[-1]))
+    if worst.size > 1 and np.all(worst == worst[0]):
+        return (f"All {worst.size} tie at `{metric}` = {worst[0]:.6g} ({tied} scenarios share that value): "
+                "their order is by scenario index, not by severity.")
+    if tied > listed:
+        return (f"The last of them ties with {tied - listed} scenario(s) not listed at `{metric}` = {worst[-1]:.6g} "
+                "(ties are broken by scenario index).")
+    return ""
+
+
 def most_telling(ds, columns, metric) -> tuple[str | None, float]:
-    """The numeric parameter column with the largest |Spearman rho| against `metric`."""
+    """The numeric parameter column with the largest |Spearman rho| against `metric`
+    (constant columns and NaN entries left out)."""
     best, rho_best = None, 0.0
     for c in columns:
         if ds[c].dtype.kind not in "fi":
@@ -80,21 +122,81 @@ def _rate_table(title, rows) -> list[str]:
     return lines
 
 
-def _bar(ax, rows, title):
+def _rates_plot(ax, rows, title):
+    """The rate of each group as a dot with its 95 % Wilson interval as a line, and k/n
+    written above: with no collision the dots sit at 0 and the lines are upper bounds."""
     names = [n for n, _ in rows]
     p = np.array([r["rate"] if r["n"] else np.nan for _, r in rows]) * 100
     lo = np.array([r["lo"] if r["n"] else np.nan for _, r in rows]) * 100
     hi = np.array([r["hi"] if r["n"] else np.nan for _, r in rows]) * 100
     x = np.arange(len(rows))
-    ax.bar(x, np.nan_to_num(p), color="tab:red", alpha=0.6)
-    ax.errorbar(x, p, yerr=[np.clip(p - lo, 0, None), np.clip(hi - p, 0, None)], fmt="none", ecolor="k", capsize=3)
+    ax.vlines(x, lo, hi, color="k", lw=1.2, label="95 % Wilson interval")
+    ax.plot(x, p, "o", color="tab:red", label="collision rate")
+    for xi, (_, r) in zip(x, rows):
+        if r["n"]:
+            ax.annotate(f"{r['k']}/{r['n']}", (xi, r["hi"] * 100), textcoords="offset points", xytext=(0, 3),
+                        ha="center", fontsize=7)
     ax.set_xticks(x, names, rotation=30, fontsize=8)
+    ax.set_ylim(-2, 105)
     ax.set_ylabel("collision rate [%]")
+    if all(r["k"] == 0 for _, r in rows):
+        title += " (no collision: the lines are upper bounds)"
     ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper right")
     ax.grid(True, axis="y", lw=0.3)
 
 
-def write_report(ds, study, base, out, worst_dirs) -> Path:
+def _fault_lines(cfg: dict, study) -> list[str]:
+    """One line per [[faults]] table of the base config: its kind and parameters, with
+    the varied ones named as such."""
+    varied = {it.path for it in study.items}
+    out = []
+    for k, f in enumerate(cfg.get("faults", [])):
+        parts = []
+        for key, v in f.items():
+            if key == "kind":
+                continue
+            path = f"faults[{k}].{key}"
+            parts.append(f"{key} = {json.dumps(v)}" + (" (varied, below)" if path in varied else ""))
+        extra = [it.path.split(".", 1)[1] + " (varied, below)" for it in study.items
+                 if it.path.startswith(f"faults[{k}].") and it.path.split(".", 1)[1] not in f]
+        out.append(f"  - `faults[{k}]`: {f.get('kind', '?')}, " + ", ".join(parts + extra))
+    return out
+
+
+def _describe_item(it) -> str:
+    if it.dist == "choice":
+        desc = "one of " + ", ".join(json.dumps(v) for v in it.values)
+        if it.weights is not None:
+            desc += " with weights " + ", ".join(f"{w:.3g}" for w in it.weights)
+    elif it.dist == "normal":
+        desc = f"normal, mean {_compact(it.a)}, std {_compact(it.b)}"
+    else:
+        desc = f"{it.dist} from {_compact(it.a)} to {_compact(it.b)}"
+    mode = " (offset added to the config's value)" if it.add else (f" (added to {it.relative_to})" if it.relative_to else "")
+    return f"  - `{it.path}`: {desc}{mode}"
+
+
+def studied_section(ds, study, base, config_name=None) -> list[str]:
+    sc = base.scenario
+    n = ds.sizes["scenario"]
+    src = f"`{config_name}`" if config_name else "a config given as a dict"
+    L = [f"# Monte Carlo study: {sc.case} ({sc.design_name})", "", f"{sc.title}", "", "## What was studied", ""]
+    L += [f"- base config: {src}, case {sc.case}, \"{sc.title}\"",
+          f"- scenarios: n = {n}, seed {study.seed}, {study.width} scenarios per vmapped solve and device",
+          f"- safety distance: {study.safety_distance:g} m (collision: two vessels closer than that at an output time)",
+          f"- output times: {len(sc.ts)} from {sc.ts[0]:g} to {sc.ts[-1]:g} s, solver {sc.settings.solver}, "
+          f"rtol {sc.settings.rtol:g}, atol {sc.settings.atol:g}"]
+    faults = _fault_lines(base.cfg, study)
+    L += ["- faults of the base config:" if faults else "- faults: none in the base config"] + faults
+    L += ["- varied:"] + [_describe_item(it) for it in study.items]
+    if study.compare_healthy:
+        L.append("- each scenario was also solved without its faults (the healthy twin, over the scenario's fault "
+                 "window): the table's `NAME_healthy` and `NAME_vs_healthy` = NAME - NAME_healthy")
+    return L
+
+
+def write_report(ds, study, base, out, worst_dirs, config_name=None) -> Path:
     import matplotlib.pyplot as plt
 
     from .. import plotting as P
@@ -106,33 +208,29 @@ def write_report(ds, study, base, out, worst_dirs) -> Path:
     n = ds.sizes["scenario"]
     ok = ds["success"].values.astype(bool)
     design = base.scenario.design
-    peak = PEAK_FORMATION
     metric = study.worst_metric
-    L = [f"# Monte Carlo study: {base.scenario.case} ({base.scenario.design_name})", ""]
-    L += [f"{base.scenario.title}", ""]
-    L += [f"- scenarios: {n}, seed {study.seed}, {study.width} scenarios per vmapped solve and device",
-          f"- safety distance: {study.safety_distance:g} m (collision: two vessels closer than that at a saved time)",
-          f"- output times: {len(base.scenario.ts)} from {base.scenario.ts[0]:g} to {base.scenario.ts[-1]:g} s, "
-          f"solver {base.scenario.settings.solver}",
-          "- varied:"]
-    for it in study.items:
-        if it.dist == "choice":
-            desc = "one of " + ", ".join(map(str, it.values))
-        elif it.dist == "normal":
-            desc = f"normal, mean {_compact(it.a)}, std {_compact(it.b)}"
-        else:
-            desc = f"{it.dist} from {_compact(it.a)} to {_compact(it.b)}"
-        mode = " (offset added to the config's value)" if it.add else (f" (added to {it.relative_to})" if it.relative_to else "")
-        L.append(f"  - `{it.path}`: {desc}{mode}")
+    fault = ~np.isnan(ds["fault_start"].values.astype(float)) & ok
+    L = studied_section(ds, study, base, config_name)
+
     L += ["", "## Solves", ""]
-    L.append(f"{int(ok.sum())} of {n} scenarios solved; {int((~ok).sum())} failed.")
+    L.append(f"{int(ok.sum())} of {n} scenarios solved; {int((~ok).sum())} failed. "
+             f"{int(fault.sum())} of the solved scenarios have a fault that touches a vessel or link, "
+             f"{int((ok & ~fault).sum())} have none (their after-fault metrics are empty).")
     if (~ok).any():
         reasons = ds["reason"].values[~ok]
         L += ["", "| failure reason | scenarios |", "|---|---|"]
         for r in sorted(set(reasons.tolist())):
             L.append(f"| {r} | {int(np.sum(reasons == r))} |")
+
     L += ["", "## Collisions", ""]
-    L.append(f"Collision rate over the successful solves: {_fmt_rate(rate(ds['collision'].values))}.")
+    L.append(f"Over the whole run (successful solves): {_fmt_rate(rate(ds['collision'].values))}.")
+    L.append(f"After the fault (scenarios with a fault): {_fmt_rate(rate(ds['collision_after_fault'].values))}.")
+    tmin, tf = ds["min_distance_time"].values.astype(float), ds["fault_start"].values.astype(float)
+    before = fault & (tmin < tf)
+    if before.any():
+        L += ["", f"In {int(before.sum())} of the {int(fault.sum())} scenarios with a fault the closest approach of the "
+              "whole run came before the fault (the start-up transient): `min_distance_after_fault` is the one that "
+              "measures the fault."]
     bar_groups = []
     for c in study.choice_columns:
         rows = group_rates(ds, c)
@@ -148,62 +246,83 @@ def write_report(ds, study, base, out, worst_dirs) -> Path:
             L += ["", *_rate_table(f"`{study.fault_time}`", rows)]
             bar_groups.append((f"by {study.fault_time}", rows))
     if bar_groups:
-        fig, axes = plt.subplots(1, len(bar_groups), figsize=(4.5 * len(bar_groups), 3.6), squeeze=False)
+        fig, axes = plt.subplots(1, len(bar_groups), figsize=(4.5 * len(bar_groups), 3.8), squeeze=False)
         for ax, (title, rows) in zip(axes[0], bar_groups):
-            _bar(ax, rows, title)
+            _rates_plot(ax, rows, title)
         P.save(fig, figs / "collision_rates.png")
-        L += ["", "![collision rates with 95 % Wilson intervals](figures/collision_rates.png)"]
+        L += ["", "![collision rates (dots) with 95 % Wilson intervals (lines)](figures/collision_rates.png)"]
 
     L += ["", "## Distributions", ""]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, name, unit in ((axes[0], "min_distance", "m"), (axes[1], peak, "")):
-        v = ds[name].values.astype(float)
-        v = v[np.isfinite(v)]
-        if v.size:
-            ax.hist(v, bins=min(50, max(5, int(np.sqrt(v.size)))), color="tab:blue", alpha=0.8)
-        if name == "min_distance" and study.safety_distance > 0:
-            ax.axvline(study.safety_distance, color="tab:red", lw=1.2, label=f"safety distance {study.safety_distance:g} m")
-            ax.legend(fontsize=8)
-        ax.set_xlabel(f"{name} [{unit}]" if unit else name)
-        ax.set_ylabel("scenarios")
-        ax.grid(True, lw=0.3)
-    axes[0].set_title("minimum distance between two vessels", fontsize=9)
-    axes[1].set_title("peak formation error after the fault", fontsize=9)
-    P.save(fig, figs / "histograms.png")
-    L.append("![histograms](figures/histograms.png)")
-    for name in ("min_distance", peak):
-        v = ds[name].values.astype(float)
-        v = v[np.isfinite(v)]
-        if v.size:
-            q = np.percentile(v, [0, 5, 50, 95, 100])
-            L.append("")
-            L.append(f"`{name}`: min {q[0]:.4g}, 5 % {q[1]:.4g}, median {q[2]:.4g}, 95 % {q[3]:.4g}, max {q[4]:.4g}")
+    names = ["min_distance", "min_distance_after_fault", PEAK]
+    if study.compare_healthy:
+        names += ["min_distance_after_fault_vs_healthy", f"{PEAK}_vs_healthy"]
+    drawn = []
+    for name in names:
+        v = ds[name].values.astype(float)[ok]
+        state, value = column_state(v)
+        if state == "empty":
+            L.append(f"- `{name}`: empty in every scenario (no scenario has a fault); no histogram")
+        elif state == "constant":
+            L.append(f"- `{name}`: {value:.6g} in all {int(np.sum(~np.isnan(v)))} scenarios with a value "
+                     "(a degenerate column); no histogram")
+        else:
+            f = v[np.isfinite(v)]
+            q = np.percentile(f, [0, 5, 50, 95, 100])
+            L.append(f"- `{name}` ({f.size} scenarios): min {q[0]:.4g}, 5 % {q[1]:.4g}, median {q[2]:.4g}, "
+                     f"95 % {q[3]:.4g}, max {q[4]:.4g}")
+            drawn.append((name, f))
+    if drawn:
+        fig, axes = plt.subplots(1, len(drawn), figsize=(4.2 * len(drawn), 3.6), squeeze=False)
+        for ax, (name, f) in zip(axes[0], drawn):
+            ax.hist(f, bins=min(50, max(5, int(np.sqrt(f.size)))), color="tab:blue", alpha=0.8)
+            if name.startswith("min_distance") and not name.endswith("_vs_healthy") and study.safety_distance > 0:
+                ax.axvline(study.safety_distance, color="tab:red", lw=1.2, label=f"safety distance {study.safety_distance:g} m")
+                ax.legend(fontsize=8)
+            ax.set_xlabel(_label(name), fontsize=8)
+            ax.set_ylabel("scenarios")
+            ax.grid(True, lw=0.3)
+        P.save(fig, figs / "histograms.png")
+        L += ["", "![histograms](figures/histograms.png)"]
 
-    col, rho = most_telling(ds, study.columns, metric)
-    if col is not None:
+    v = ds[metric].values.astype(float)
+    state, value = column_state(v[ok])
+    col, rho = most_telling(ds, study.columns, metric) if state == "varies" else (None, 0.0)
+    L += ["", "## What matters most", ""]
+    if state == "empty":
+        L.append(f"`{metric}` is empty in every scenario (no scenario has a fault), so nothing can be ranked by it.")
+    elif state == "constant":
+        L.append(f"`{metric}` is {value:.6g} in every scenario with a value: no varied number changes it, so no "
+                 "rank correlation and no scatter plot. Choose another `worst_metric` (e.g. an after-fault one).")
+    elif col is None:
+        L.append(f"No varied number has a rank correlation with `{metric}` (each is constant or a choice).")
+    else:
         fig, ax = plt.subplots(figsize=(6, 4))
         coll = ds["collision"].values > 0.5
-        x, y = ds[col].values, ds[metric].values
+        x, y = ds[col].values, v
         ax.scatter(x[~coll], y[~coll], s=8, alpha=0.6, label="no collision")
         ax.scatter(x[coll], y[coll], s=8, alpha=0.8, color="tab:red", label="collision")
-        ax.set_xlabel(col)
-        ax.set_ylabel(metric)
+        ax.set_xlabel(_label(col) if col in metric_table.columns(True) else col)
+        ax.set_ylabel(_label(metric))
         ax.set_title(f"{metric} against {col} (Spearman rho = {rho:.2f})", fontsize=9)
         ax.grid(True, lw=0.3)
         ax.legend(fontsize=8)
         P.save(fig, figs / "scatter.png")
-        L += ["", "## What matters most", "",
-              f"Of the varied numbers, `{col}` has the largest rank correlation with `{metric}` (Spearman rho = {rho:.2f}).",
+        nv = int(np.sum(~np.isnan(v) & ok))
+        L += [f"Of the varied numbers, `{col}` has the largest rank correlation with `{metric}` "
+              f"(Spearman rho = {rho:.2f}, over the {nv} scenarios where `{metric}` has a value).",
               "", "![scatter](figures/scatter.png)"]
 
     L += ["", f"## The {len(worst_dirs)} worst scenarios by `{metric}`", ""]
     if worst_dirs:
-        cols = [c for c in study.columns if ds[c].dtype.kind not in "fi"] + [metric, "min_distance_time"]
+        note = tie_note(v[ok], np.array([v[i] for _, i, _ in worst_dirs]), metric)
+        if note:
+            L += [note, ""]
+        cols = list(study.columns) + [metric] + (["fault_start"] if metric != "fault_start" else [])
         L.append("| rank | scenario | " + " | ".join(f"`{c}`" for c in cols) + " | run folder |")
         L.append("|---" * (len(cols) + 3) + "|")
         for rank, i, d in worst_dirs:
             vals = [ds[c].values[i] for c in cols]
-            txt = [f"{v:.4g}" if isinstance(v, (float, np.floating)) else str(v) for v in vals]
+            txt = [f"{x:.4g}" if isinstance(x, (float, np.floating)) else str(x) for x in vals]
             rel = d.relative_to(out)
             L.append(f"| {rank} | {i} | " + " | ".join(txt) + f" | [{rel}]({rel}/) |")
         k = len(worst_dirs)
@@ -216,10 +335,13 @@ def write_report(ds, study, base, out, worst_dirs) -> Path:
             tr = read_netcdf(d / "trajectory.nc")
             P.north_east(ax, tr.eta.values, path_xy=P.path_xy(design.path, tr.theta.values) if "theta" in tr else None,
                          n_ships=6)
-            ax.set_title(f"rank {rank}: scenario {i}, {metric} = {float(ds[metric].values[i]):.3g}", fontsize=9)
+            ax.set_title(f"rank {rank}: scenario {i}, {metric} = {float(v[i]):.3g}", fontsize=9)
         P.save(fig, figs / "worst_north_east.png")
         L += ["", "![north-east plots of the worst scenarios](figures/worst_north_east.png)"]
-    L += ["", "The table of every scenario is in `scenarios.csv` / `scenarios.nc`; timings are in `run.json`.", ""]
+    elif state != "empty":
+        L.append("None kept (`worst = 0`).")
+    L += ["", "The table of every scenario is in `scenarios.csv` / `scenarios.nc` (an empty cell: no value, e.g. an "
+          "after-fault metric of a scenario without a fault, or a failed solve); timings are in `run.json`.", ""]
     path = out / "report.md"
     atomic_write_text(path, "\n".join(L))
     return path

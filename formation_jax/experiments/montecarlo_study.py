@@ -24,12 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
-from .montecarlo import summary_fields
+from ..metrics import table as metric_table
 from .studies import MonteCarloSource, check_study, engine_for, run_source, to_dataset
-from .study import SMALLER_IS_WORSE, Study, parse_study
+from .study import Study, parse_study
 from .studystore import StudyDir, atomic_write_bytes, atomic_write_text
 
 REPORT_ONLY = ("n", "chunk", "worst", "worst_metric", "fault_time")
+
 
 
 def load(config, overrides=()) -> tuple[dict, str]:
@@ -55,13 +56,14 @@ def identity(kind: str, cfg: dict, **extra) -> dict:
 
 
 def worst_indices(ds, metric: str, k: int) -> list[int]:
-    """The k worst successful scenarios by `metric` (smallest first for min_distance,
-    largest first otherwise; ties by index)."""
+    """The k worst successful scenarios by `metric` (smallest first for the distances,
+    largest first otherwise; ties by index; scenarios where it is NaN, e.g. an after-fault
+    metric of a healthy scenario, are not ranked). The report says when they tie."""
     v = ds[metric].values.astype(float)
-    ok = np.isfinite(v)
+    ok = ~np.isnan(v)
     idx = ds["scenario"].values[ok]
     v = v[ok]
-    order = np.lexsort((idx, v if metric in SMALLER_IS_WORSE else -v))
+    order = np.lexsort((idx, v if metric_table.smaller_is_worse(metric) else -v))
     return [int(i) for i in idx[order][:k]]
 
 
@@ -78,7 +80,7 @@ def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric
     if worst_metric is not None:
         study = replace(study, worst_metric=worst_metric)
     base = check_study(cfg, study, text)
-    names = summary_fields(base.scenario.design)
+    names = metric_table.columns(study.compare_healthy)
     if study.worst_metric not in names:
         raise ConfigError(f"montecarlo.worst_metric = {study.worst_metric!r} is not a metric; expected one of {', '.join(names)}")
     return cfg, study, base
@@ -99,7 +101,7 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
     if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
         raise ConfigError(f"--chunk {chunk!r} must be a positive whole number")
     source = MonteCarloSource(cfg, study)
-    engine = engine_for(base, study.width, study.safety_distance, devices)
+    engine = engine_for(base, study.width, study.safety_distance, devices, healthy=study.compare_healthy)
     store = None
     if out is not None:
         ident = identity("montecarlo", cfg, n=study.n, seed=study.seed, width=study.width)
@@ -111,16 +113,22 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
     ds = to_dataset(table, attrs={
         "kind": "montecarlo", "design": base.scenario.design_name, "case": base.scenario.case, "n": study.n,
         "seed": study.seed, "safety_distance": study.safety_distance, "width": study.width,
-        "parameters": json.dumps(study.columns), "metrics": json.dumps(summary_fields(base.scenario.design)),
+        "parameters": json.dumps(study.columns), "metrics": json.dumps(metric_table.columns(study.compare_healthy)),
     })
     if out is not None:
+        from .feedback import Writing
+
         out = Path(out)
+        writing = Writing(progress, 1 + len(worst_indices(ds, study.worst_metric, study.worst)) + int(report))
         write_table(ds, out / "scenarios")
-        worst_dirs = rerun_worst(source, ds, study, out / "worst", progress=progress)
+        writing.step("scenarios.csv, scenarios.nc")
+        worst_dirs = rerun_worst(source, ds, study, out / "worst", on_run=writing.step)
         if report:
             from .montecarlo_report import write_report
 
-            write_report(ds, study, base, out, worst_dirs)
+            write_report(ds, study, base, out, worst_dirs, config_name=config if not isinstance(config, dict) else None)
+            writing.step("report.md, figures")
+        writing.close()
         timing["outputs_s"] = time.perf_counter() - t_start - timing["compute_s"]
         rate = timing["scenarios"] / timing["compute_s"] if timing["compute_s"] > 0 else float("nan")
         run = {**timing, "scenarios_per_s": rate, "devices": len(engine.devices), "processes": procs.count,
@@ -139,10 +147,10 @@ def write_table(ds, stem: Path) -> tuple[Path, Path]:
     return stem.with_suffix(".csv"), stem.with_suffix(".nc")
 
 
-def rerun_worst(source, ds, study: Study, folder: Path, progress=False) -> list[tuple[int, int, Path]]:
+def rerun_worst(source, ds, study: Study, folder: Path, on_run=None) -> list[tuple[int, int, Path]]:
     """Re-run the K worst scenarios singly (pipeline.run) into run folders; returns
     [(rank, scenario, folder)]. Folders already written (by an earlier, interrupted
-    run of the same study) are kept."""
+    run of the same study) are kept. on_run(text) after each."""
     from ..cases import build_scenario
     from ..config import dump_toml as dumps
     from ..pipeline import run, write_outputs
@@ -156,4 +164,6 @@ def rerun_worst(source, ds, study: Study, folder: Path, progress=False) -> list[
             sc = build_scenario(conf, text)
             write_outputs(sc, run(sc, check=False), d, plots=True)
         out.append((rank, i, d))
+        if on_run is not None:
+            on_run(f"worst/{d.name}")
     return out

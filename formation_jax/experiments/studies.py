@@ -225,16 +225,10 @@ def compute(source, indices, base: Base, engine: Engine, on_block=None, timing=N
         yield tab
 
 
-def engine_for(base: Base, width: int, safety_distance: float, devices=None) -> Engine:
-    summary = StudySummary(float(base.scenario.options.get("coordination_threshold", 0.1)))
+def engine_for(base: Base, width: int, safety_distance: float, devices=None, healthy: bool = False) -> Engine:
+    summary = StudySummary(float(base.scenario.options.get("coordination_threshold", 0.1)), healthy=bool(healthy))
     return Engine(base.scenario.ts, base.scenario.settings, width=width, devices=devices, summary=summary,
                   safety_distance=safety_distance)
-
-
-def progress_bar(total, initial, enabled, desc):
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, initial=initial, unit="scenario", desc=desc, disable=not enabled, smoothing=0.1)
 
 
 def run_source(source, base: Base, engine: Engine, store=None, chunk: int = 64, processes=None, progress=False,
@@ -244,13 +238,15 @@ def run_source(source, base: Base, engine: Engine, store=None, chunk: int = 64, 
     Returns (table dict or None on processes other than 0, timing: this process's seconds
     of building, solving (incl. compilation) and in all, and the scenarios it computed)."""
     from .distributed import Processes
+    from .feedback import Solving
 
     procs = processes or Processes()
     N = source.n
     t0 = time.perf_counter()
     timing = {"build_s": 0.0, "solve_s": 0.0, "scenarios": 0}
+    design = base.scenario.design_name
     if store is None:
-        bar = progress_bar(N, 0, progress, desc)
+        bar = Solving(progress, N, 0, desc, design)
         tabs = list(compute(source, range(N), base, engine, on_block=bar.update, timing=timing))
         bar.close()
         timing["compute_s"] = time.perf_counter() - t0
@@ -260,9 +256,9 @@ def run_source(source, base: Base, engine: Engine, store=None, chunk: int = 64, 
     done = store.done_chunks()
     mine = [c for c in range(n_chunks) if c % procs.count == procs.index and c not in done]
     todo = [i for c in mine for i in range(c * C, min((c + 1) * C, N))]
-    bar = progress_bar(N, N - sum(min(C, N - c * C) for c in range(n_chunks) if c not in done), progress, desc)
     if procs.count > 1:
-        bar.set_postfix_str(f"process {procs.index + 1}/{procs.count}")
+        desc = f"{desc} (process {procs.index + 1}/{procs.count})"
+    bar = Solving(progress, N, N - sum(min(C, N - c * C) for c in range(n_chunks) if c not in done), desc, design)
     pending: dict[int, list] = {}
     need = {c: min((c + 1) * C, N) - c * C for c in mine}
     for tab in compute(source, todo, base, engine, on_block=bar.update, timing=timing):

@@ -9,6 +9,8 @@
     chunk = 64                  # scenarios per chunk file (resume granularity)
     width = 16                  # scenarios per device in one vmapped solve
     fault_time = "faults[0].start"   # the parameter binned in the report (default: the first *.start)
+    compare_healthy = false     # also solve each scenario without its faults (NAME_healthy,
+                                # NAME_vs_healthy columns; about twice the solve time)
 
     [[montecarlo.vary]]
     path = "initial.eta"        # any config path (configpath)
@@ -41,7 +43,6 @@ from ..config import ConfigError, Section, parse_number
 from ..configpath import format_path, get_path, has_path, parse_path, set_path
 
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
-SMALLER_IS_WORSE = ("min_distance",)
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ class Study:
     chunk: int = 64
     width: int = 16
     fault_time: str | None = None
+    compare_healthy: bool = False
     extra: dict = field(default_factory=dict)
 
     @property
@@ -210,8 +212,9 @@ def parse_study(cfg: dict, n: int | None = None, seed: int | None = None, requir
         raise ConfigError(f"montecarlo.fault_time = {ft!r} is not one of the varied paths ({', '.join(sorted(seen))})")
     if ft is None:
         ft = next((it.path for it in items if it.path.startswith("faults") and it.path.endswith("start") and it.dist != "choice"), None)
+    healthy = sec.boolean("compare_healthy", False)
     sec.finish()
-    return Study(seed_v, n, tuple(items), sd, worst, wm, chunk, width, ft)
+    return Study(seed_v, n, tuple(items), sd, worst, wm, chunk, width, ft, healthy)
 
 
 # -------------------------------------------------------------------- draws

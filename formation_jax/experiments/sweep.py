@@ -21,7 +21,7 @@ import numpy as np
 
 from ..config import ConfigError, parse_number
 from ..configpath import has_path, parse_path, set_path
-from .montecarlo import summary_fields
+from ..metrics import table as metric_table
 from .studies import GridSource, build_raw, check_same_run, check_structure, engine_for, run_source, strip_study, to_dataset
 from .studystore import StudyDir
 
@@ -75,8 +75,10 @@ def check_grid(cfg: dict, axes, base_raw) -> None:
 
 
 def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), devices=None, progress=False,
-          safety_distance=None, width=None, plot=True):
-    """Solve the grid of `config` (a path or dict) in one vmapped batch; returns the table."""
+          safety_distance=None, width=None, plot=True, compare_healthy=False):
+    """Solve the grid of `config` (a path or dict) in one vmapped batch; returns the table
+    (every metric of metrics/table.py; compare_healthy: also each grid point without its
+    faults, NAME_healthy and NAME_vs_healthy)."""
     from .montecarlo_study import identity, load, write_table
     from .studies import base_of
     from .distributed import Processes
@@ -87,7 +89,7 @@ def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), device
         raise ConfigError("a sweep needs at least one --grid path=low:high:count")
     base = base_of(cfg, text)
     check_grid(strip_study(cfg), axes, base.raw)
-    names = summary_fields(base.scenario.design)
+    names = metric_table.columns(compare_healthy)
     if metric not in names:
         raise ConfigError(f"--metric {metric!r} is not a metric; expected one of {', '.join(names)}")
     mc = cfg.get("montecarlo", {})
@@ -97,21 +99,36 @@ def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), device
     if width is None:
         nd = len(devices) if devices is not None else __import__("jax").local_device_count()
         width = min(MAX_WIDTH, math.ceil(src.n / nd))
-    engine = engine_for(base, width, sd, devices)
+    engine = engine_for(base, width, sd, devices, healthy=compare_healthy)
     store = None
     if out is not None:
-        ident = identity("sweep", cfg, grid=[(p, v.tolist()) for p, v in axes], width=width, safety_distance=sd)
+        ident = identity("sweep", cfg, grid=[(p, v.tolist()) for p, v in axes], width=width, safety_distance=sd,
+                         **({"compare_healthy": True} if compare_healthy else {}))
         store = StudyDir(out, ident, chunk=max(1, engine.block), kind="sweep").open(procs)
     table, _timing = run_source(src, base, engine, store, processes=procs, progress=progress, desc="sweep")
     ds = to_dataset(table, attrs={"kind": "sweep", "design": base.scenario.design_name, "case": base.scenario.case,
                                   "grid": json.dumps([p for p, _ in axes]), "shape": json.dumps(list(src.shape)),
                                   "safety_distance": sd, "width": width})
     if out is not None:
+        from .feedback import Writing
+
         out = Path(out)
+        writing = Writing(progress, 1 + int(plot))
         write_table(ds, out / "sweep")
+        writing.step("sweep.csv, sweep.nc")
         if plot:
             plot_sweep(ds, axes, metric, out / f"sweep_{metric}.png")
+            writing.step(f"sweep_{metric}.png")
+        writing.close()
     return ds
+
+
+def metric_label(metric: str) -> str:
+    """The metric with its unit for an axis label (metrics/table.py's columns)."""
+    from ..metrics.table import unit
+
+    u = unit(metric)
+    return f"{metric} [{u}]" if u else metric
 
 
 def plot_sweep(ds, axes, metric, path):
@@ -120,11 +137,12 @@ def plot_sweep(ds, axes, metric, path):
     from .. import plotting as P
 
     v = ds[metric].values.astype(float)
+    label = metric_label(metric)
     if len(axes) == 1:
         fig, ax = plt.subplots(figsize=(6, 4))
         ax.plot(axes[0][1], v, "o-")
         ax.set_xlabel(axes[0][0])
-        ax.set_ylabel(metric)
+        ax.set_ylabel(label)
         ax.grid(True, lw=0.3)
     elif len(axes) == 2:
         (p0, v0), (p1, v1) = axes
@@ -135,11 +153,14 @@ def plot_sweep(ds, axes, metric, path):
         ax.set_yticks(v0, [f"{x:.3g}" for x in v0], fontsize=8)
         ax.set_xlabel(p1)
         ax.set_ylabel(p0)
-        fig.colorbar(im, ax=ax, label=metric)
+        fig.colorbar(im, ax=ax, label=label)
         for a in range(len(v0)):
             for b in range(len(v1)):
                 ax.text(v1[b], v0[a], f"{Z[a, b]:.3g}", ha="center", va="center", fontsize=7, color="w")
     else:
         return None
+    if np.all(np.isnan(v)):
+        ax.text(0.5, 0.5, f"{metric} is empty at every grid point\n(no fault in the run, or every solve failed)",
+                transform=ax.transAxes, ha="center", va="center", fontsize=9)
     ax.set_title(f"sweep: {metric}", fontsize=10)
     return P.save(fig, path)

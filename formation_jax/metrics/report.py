@@ -1,112 +1,13 @@
-"""Metrics of a run.
-
-Safety metrics (pure JAX, one implementation for a batch and a report): a solve
-saves an `closed_loop.Observation` at each output time (SaveAt(fn=...)), and
-`summarize` reduces those to a `SafetySummary`, inside the compiled, vmapped
-solve of a batch or after a single run alike. Definitions (docs/faults.md, "Safety
-metrics"):
-
-    min_distance                       min over the output times of the smallest distance
-                                       between two vessels [m], with its time (the first on a
-                                       tie) and pair (1-based, i < j)
-    collision                          min_distance < safety_distance
-    peak_formation_error_after_fault   max of the formation error (|z|_inf; Design 3 |z_1|_inf)
-                                       over the output times t >= t_fault (-inf if there is none)
-    peak_path_error_after_fault        max of the path error (|q|_inf; Design 3 max(|e|, |s|))
-                                       over the output times t >= t_fault (-inf if there is none)
-    recoordination_time                t* - t_ref, t* the first output time >= t_ref after which
-                                       the formation error < coordination_threshold at every
-                                       later output time (0 if it holds from t_ref on); inf if
-                                       the error is >= the threshold at the last output time or
-                                       t_ref is after it (the fault has not ended within the run)
-    path_following_entered             the path-following weight (sigma_2 beta; Design 3 sigma_1)
-                                       reached 0.5 at an output time
-    control_effort                     trapezoidal integral of sum_i |tau_i|^2 of the applied forces
-    time_at_limit                      trapezoidal integral of at_limit (1 while a surge or force
-                                       limit binds on some vessel, faults.AbstractFault.binds) [s]
-
-t_fault is the earliest start of a fault that touches a vessel or link (a non-empty
-mask), or `after` when there is none (a study passes the sampled fault time, so
-healthy and failing scenarios are compared over the same window; default: the first
-output time). t_ref is the latest end of those faults if it is finite, else t_fault.
-
-NumPy helpers for the per-design report metrics on a saved Dataset follow.
-"""
+"""Report metrics of a single run: NumPy, on its saved Dataset (the per-design rows of
+metrics.json: cases/design*.metrics, and the fault-case metrics of the thesis's Ch. 4,
+docs/chapter4.md). They read the full trajectory, so a study's table does not carry
+them (it carries the safety and outcome metrics, metrics/table.py)."""
 
 from __future__ import annotations
 
-import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
 
-
-class SafetySummary(eqx.Module):
-    """The safety metrics of one scenario (see the module docstring)."""
-
-    min_distance: Float[Array, ""]
-    min_distance_time: Float[Array, ""]
-    min_distance_pair: Int[Array, " 2"]
-    collision: Bool[Array, ""]
-    peak_formation_error_after_fault: Float[Array, ""]
-    peak_path_error_after_fault: Float[Array, ""]
-    recoordination_time: Float[Array, ""]
-    path_following_entered: Bool[Array, ""]
-    control_effort: Float[Array, ""]
-    time_at_limit: Float[Array, ""]
-
-    def as_dict(self) -> dict:
-        """Plain Python numbers, named as in metrics.json (pair as two 1-based columns)."""
-        out = {}
-        for name in SUMMARY_FIELDS:
-            v = np.asarray(getattr(self, name))
-            out[name] = v.tolist() if v.ndim else (bool(v) if v.dtype == bool else float(v))
-        return out
-
-
-SUMMARY_FIELDS = tuple(SafetySummary.__dataclass_fields__)
-
-
-def _trapezoid(y, ts):
-    return jnp.sum(0.5 * (y[1:] + y[:-1]) * jnp.diff(ts))
-
-
-def settle_time_after(ts, series, t_ref, threshold):
-    """First output time t >= t_ref after which `series` < threshold at every later output
-    time, minus t_ref (0 if it already holds at t_ref); inf if it is not below the
-    threshold at the last output time, or if t_ref is after the last output time
-    (a fault that has not ended within the run)."""
-    above = (series >= threshold) & (ts >= t_ref)
-    last_above = jnp.max(jnp.where(above, jnp.arange(ts.shape[0]), -1))
-    never = (last_above == ts.shape[0] - 1) | (t_ref > ts[-1])
-    first_ok = jnp.where(last_above < 0, jnp.maximum(t_ref, ts[0]), ts[jnp.minimum(last_above + 1, ts.shape[0] - 1)])
-    return jnp.where(never, jnp.inf, jnp.maximum(first_ok - t_ref, 0.0))
-
-
-def summarize(ts, obs, faults, safety_distance=10.0, coordination_threshold=0.1, after=None) -> SafetySummary:
-    """SafetySummary from the observations `obs` (closed_loop.Observation with a leading
-    time axis) at the output times `ts`, for the fault chain `faults`. Pure JAX."""
-    ts = jnp.asarray(ts, float)
-    k = jnp.argmin(obs.min_distance)
-    t_first = faults.first_start()
-    default_after = ts[0] if after is None else jnp.asarray(after, float)
-    t_fault = jnp.where(jnp.isfinite(t_first), t_first, default_after)
-    t_end = faults.last_end()
-    t_ref = jnp.where(jnp.isfinite(t_end), t_end, t_fault)
-    window = ts >= t_fault
-    dmin = obs.min_distance[k]
-    return SafetySummary(
-        min_distance=dmin,
-        min_distance_time=ts[k],
-        min_distance_pair=(obs.pair[k] + 1).astype(jnp.int32),
-        collision=dmin < safety_distance,
-        peak_formation_error_after_fault=jnp.max(jnp.where(window, obs.formation_error, -jnp.inf)),
-        peak_path_error_after_fault=jnp.max(jnp.where(window, obs.path_error, -jnp.inf)),
-        recoordination_time=settle_time_after(ts, obs.formation_error, t_ref, coordination_threshold),
-        path_following_entered=jnp.max(obs.path_following) >= 0.5,
-        control_effort=_trapezoid(obs.effort, ts),
-        time_at_limit=_trapezoid(obs.at_limit, ts),
-    )
+from .windows import evaluation_start
 
 
 def inf_norm(x, axes):
@@ -115,14 +16,12 @@ def inf_norm(x, axes):
 
 
 def settling_time(ts, series, threshold):
-    """First time after which `series` stays below `threshold` (nan if it never settles)."""
-    ts, s = np.asarray(ts), np.asarray(series)
-    above = np.nonzero(s >= threshold)[0]
-    if above.size == 0:
-        return float(ts[0])
-    if above[-1] == len(s) - 1:
-        return float("nan")
-    return float(ts[above[-1] + 1])
+    """First output time after which `series` stays below `threshold`: ts[0] plus
+    safety.settle_time_after from ts[0] (inf if it has not settled by the last output time)."""
+    from .safety import settle_time_after
+
+    ts = np.asarray(ts, float)
+    return float(ts[0] + np.asarray(settle_time_after(ts, np.asarray(series, float), ts[0], threshold)))
 
 
 def first_time_below(ts, series, threshold):
@@ -169,7 +68,7 @@ def _active_vessels(f):
 def fault_events(faults) -> dict:
     """The faults of a chain, by what the reports need: surge limits, blackouts (effectiveness 0
     in every DOF), other effectiveness losses, estimator freezes; each (0-based vessels, start, fault)."""
-    from .faults import Effectiveness, EstimatorFreeze, SurgeLimit
+    from ..faults import Effectiveness, EstimatorFreeze, SurgeLimit
 
     out = {"surge_limit": [], "blackout": [], "effectiveness": [], "estimator_freeze": []}
     for f in faults.items:
@@ -184,15 +83,6 @@ def fault_events(faults) -> dict:
         elif isinstance(f, EstimatorFreeze):
             out["estimator_freeze"].append((vs, start, f))
     return out
-
-
-def evaluation_start(faults, after=None) -> float:
-    """t_after of the fault-case bounds: the config's `report.after` if given, else the start
-    of the first fault that touches something (nan without faults)."""
-    if after is not None:
-        return float(after)
-    t = float(np.asarray(faults.first_start())) if faults.items else float("inf")
-    return t if np.isfinite(t) else float("nan")
 
 
 def ground_velocity(eta, nu):

@@ -1,0 +1,32 @@
+"""Every metric of the project, one name and one definition each (docs/faults.md,
+"Safety metrics"; docs/sensitivity.md, "Outcome metrics"; docs/montecarlo.md):
+
+    windows   the fault window: fault_start t_f, recovery_start t_r, the smooth window w(t),
+              the report's t_after (one definition of "after the fault" for every family)
+    safety    SafetySummary / summarize: hard metrics (distances, collisions, peaks after
+              the fault, recoordination) reduced from the closed_loop.Observation series
+              saved during the solve; pure JAX, in a batch as in a single run
+    smooth    Outcomes: differentiable metrics (energies by quadrature of the solve,
+              power-mean peaks); the solve that accumulates them is outcomes.py
+    report    NumPy report metrics of a single run on its Dataset (per design, Ch. 4 cases)
+    table     the columns of a study or sweep table: every safety and outcome metric
+
+A single run's metrics.json holds all of them; a study's table holds safety + smooth,
+the same numbers for the same scenario.
+"""
+
+from .report import (  # noqa: F401
+    fault_case_metrics,
+    fault_events,
+    finite_length,
+    first_time_below,
+    ground_velocity,
+    inf_norm,
+    schedule_history,
+    settling_time,
+    solver_stats,
+)
+from .safety import SUMMARY_FIELDS, SafetySummary, settle_time_after, summarize  # noqa: F401
+from .smooth import NAMES as OUTCOME_NAMES  # noqa: F401
+from .smooth import Outcomes  # noqa: F401
+from .windows import FaultWindow, after_fault_weight, evaluation_start, fault_start, fault_window  # noqa: F401

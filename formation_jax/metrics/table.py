@@ -1,0 +1,86 @@
+"""The metrics a study or sweep table carries: every safety metric (safety.py) and every
+outcome metric (smooth.py) of a scenario, the same numbers a single run writes into
+metrics.json; with a healthy twin also each metric of the same scenario without its
+faults (NAME_healthy, measured over the faulty scenario's window) and the difference
+NAME_vs_healthy = NAME - NAME_healthy (positive: larger than healthy).
+
+    columns()              the metric columns (pairs as NAME_1, NAME_2)
+    row(safety, outcomes)  {column: float scalar} (pure JAX, inside the vmapped solve)
+    from_metrics(m)        the same columns from a run's metrics.json dict
+"""
+
+from __future__ import annotations
+
+import math
+
+from .safety import BOOLEAN, PAIRS, SUMMARY_FIELDS
+from .smooth import NAMES
+
+# not compared with a healthy twin: where, when and which pair is no "how much worse"
+NOT_RELATIVE = ("fault_start", "min_distance_time", "min_distance_after_fault_time") + tuple(
+    f"{p}_{k}" for p in PAIRS for k in (1, 2))
+SMALLER_IS_WORSE = ("min_distance", "min_distance_after_fault", "min_distance_smooth")
+
+
+def columns(healthy: bool = False) -> list[str]:
+    out = []
+    for name in SUMMARY_FIELDS:
+        out += [f"{name}_1", f"{name}_2"] if name in PAIRS else [name]
+    out += list(NAMES)
+    if healthy:
+        rel = [c for c in out if c not in NOT_RELATIVE]
+        out += [f"{c}_healthy" for c in rel] + [f"{c}_vs_healthy" for c in rel]
+    return out
+
+
+def row(safety, outcomes) -> dict:
+    return {**safety.columns(), **outcomes.columns()}
+
+
+def with_healthy(row_faulty: dict, row_healthy: dict) -> dict:
+    """The faulty row with the healthy twin's columns and the differences."""
+    out = dict(row_faulty)
+    for c, v in row_faulty.items():
+        if c not in NOT_RELATIVE:
+            out[f"{c}_healthy"] = row_healthy[c]
+            out[f"{c}_vs_healthy"] = v - row_healthy[c]
+    return out
+
+
+def smaller_is_worse(column: str) -> bool:
+    """True for a distance (and its difference from healthy): its worst value is its smallest."""
+    base = column.removesuffix("_vs_healthy").removesuffix("_healthy")
+    return base in SMALLER_IS_WORSE
+
+
+def from_metrics(m: dict) -> dict:
+    """{column: float} of a metrics.json dict (booleans 0/1, pairs split, NaN kept)."""
+    out = {}
+    for name in SUMMARY_FIELDS:
+        v = m[name]
+        if name in PAIRS:
+            out[f"{name}_1"], out[f"{name}_2"] = float(v[0]), float(v[1])
+        elif name in BOOLEAN:
+            out[name] = float(v) if not (isinstance(v, float) and math.isnan(v)) else math.nan
+        else:
+            out[name] = float(v)
+    out.update({k: float(m[k]) for k in NAMES})
+    return out
+
+
+# units of the columns (axis labels, the report's tables); "" for counts and flags
+_UNITS = {
+    "min_distance": "m", "min_distance_time": "s", "fault_start": "s", "min_distance_after_fault": "m",
+    "min_distance_after_fault_time": "s", "peak_formation_error_after_fault": "", "peak_path_error_after_fault": "",
+    "recoordination_time": "s", "time_at_limit": "s", "control_energy": "N² s", "min_distance_smooth": "m",
+}
+
+
+def unit(column: str) -> str:
+    """The unit of a table column ("" for a flag, a pair, or a gain-weighted quantity: the
+    energies and terminal errors are weighted by L1, P, L). The formation and path errors
+    |z|_inf, |q|_inf are the largest entry of a vector of metres and radians: "m or rad"."""
+    base = column.removesuffix("_vs_healthy").removesuffix("_healthy")
+    if base in ("peak_formation_error_after_fault", "peak_path_error_after_fault"):
+        return "m or rad"
+    return _UNITS.get(base, "")
