@@ -443,7 +443,7 @@ def test_after_fault_metrics_and_the_healthy_twin(tmp_path):
     # the report says what was studied
     rep = (out / "report.md").read_text()
     assert "## What was studied" in rep and "n = 6, seed 3" in rep and '"test study"' in rep
-    assert '`faults[0]`: blackout, vessels = [1] (varied, below), start = 5.0 (varied, below)' in rep
+    assert '`faults[0]`: blackout, vessels = [1] (varied, below), start = 5 (varied, below)' in rep
     for it in cfg["montecarlo"]["vary"]:
         assert f"`{it['path']}`" in rep, it["path"]
     assert "uniform from 30 to 40" in rep and 'one of [1], [2], []' in rep

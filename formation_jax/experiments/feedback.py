@@ -1,6 +1,6 @@
 """What a study or sweep tells the user while it runs (on stderr, only on a terminal).
 
-    compiling the Design 2 solve (about 30 s the first time, less from the JAX cache) ...
+    compiling the Design 2 solve (about 65 s the first time, less from the JAX cache) ...
     compiled and solved the first 16 scenarios in 28.1 s
     montecarlo: 100%|██████████| 512/512 [00:24<00:00, 20.9 scenario/s]
     writing the outputs: 100%|██████████| 7/7 [00:41<00:00, 5.9 s/step]
@@ -15,9 +15,10 @@ from __future__ import annotations
 import sys
 import time
 
-# Compile time of one study block (the vmapped solve + metrics), measured on this
-# machine with empty JAX caches (docs/montecarlo.md, "Feedback").
-COMPILE_S = {"design1": 25, "design2": 45, "design3": 60}
+# The first block of a study (compilation + its solve) with empty JAX caches, measured on
+# the shared 2-core machine (benchmarks/RESULTS.md, "What a study's metrics cost"):
+# Design 1 and 2 studies of width 16, Design 3 of width 2.
+COMPILE_S = {"design1": 55, "design2": 65, "design3": 140}
 DESIGN_NAMES = {"design1": "Design 1", "design2": "Design 2", "design3": "Design 3"}
 
 

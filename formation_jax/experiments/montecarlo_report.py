@@ -157,7 +157,8 @@ def _fault_lines(cfg: dict, study) -> list[str]:
             if key == "kind":
                 continue
             path = f"faults[{k}].{key}"
-            parts.append(f"{key} = {json.dumps(v)}" + (" (varied, below)" if path in varied else ""))
+            text = f"{v:g}" if isinstance(v, float) else json.dumps(v)
+            parts.append(f"{key} = {text}" + (" (varied, below)" if path in varied else ""))
         extra = [it.path.split(".", 1)[1] + " (varied, below)" for it in study.items
                  if it.path.startswith(f"faults[{k}].") and it.path.split(".", 1)[1] not in f]
         out.append(f"  - `faults[{k}]`: {f.get('kind', '?')}, " + ", ".join(parts + extra))

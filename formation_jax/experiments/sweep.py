@@ -75,10 +75,11 @@ def check_grid(cfg: dict, axes, base_raw) -> None:
 
 
 def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), devices=None, progress=False,
-          safety_distance=None, width=None, plot=True, compare_healthy=False):
+          safety_distance=None, width=None, plot=True, compare_healthy=None):
     """Solve the grid of `config` (a path or dict) in one vmapped batch; returns the table
-    (every metric of metrics/table.py; compare_healthy: also each grid point without its
-    faults, NAME_healthy and NAME_vs_healthy)."""
+    (every metric of metrics/table.py; compare_healthy, default the config's
+    `montecarlo.compare_healthy`: also each grid point without its faults, NAME_healthy and
+    NAME_vs_healthy)."""
     from .montecarlo_study import identity, load, write_table
     from .studies import base_of
     from .distributed import Processes
@@ -89,10 +90,14 @@ def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), device
         raise ConfigError("a sweep needs at least one --grid path=low:high:count")
     base = base_of(cfg, text)
     check_grid(strip_study(cfg), axes, base.raw)
+    mc = cfg.get("montecarlo", {})
+    if compare_healthy is None:
+        compare_healthy = mc.get("compare_healthy", False)
+        if not isinstance(compare_healthy, bool):
+            raise ConfigError(f"montecarlo.compare_healthy = {compare_healthy!r} must be true or false")
     names = metric_table.columns(compare_healthy)
     if metric not in names:
         raise ConfigError(f"--metric {metric!r} is not a metric; expected one of {', '.join(names)}")
-    mc = cfg.get("montecarlo", {})
     sd = float(safety_distance if safety_distance is not None else mc.get("safety_distance", 0.0))
     src = GridSource(strip_study(cfg), axes)
     procs = Processes()
