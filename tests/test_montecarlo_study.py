@@ -464,3 +464,33 @@ def test_report_names_ties_and_degenerate_columns():
         "not by severity.")
     assert tie_note([1.0, 2.0, 2.0, 3.0], [1.0, 2.0], "m").startswith("The last of them ties with 1 scenario(s) not listed")
     assert tie_note([1.0, 2.0, 3.0], [1.0, 2.0], "m") == ""
+
+
+def test_feedback_phase_line_bars_and_quiet(capsys):
+    """No solve: the compile phase line, then a bar that starts after the first block (its
+    rate excludes the compilation), a writing bar; nothing when not on a terminal."""
+    from formation_jax.experiments.feedback import Solving, Writing
+
+    s = Solving("always", 32, 0, "montecarlo", "design2")
+    err = capsys.readouterr().err
+    assert err == "compiling the Design 2 solve (about 65 s the first time, less from the JAX cache) ...\n"
+    s.update(16)
+    assert s.bar is not None and s.bar.n == 16 and s.bar.initial == 16  # the first block is not in the rate
+    s.update(16)
+    s.close()
+    err = capsys.readouterr().err
+    assert "compiled and solved the first 16 scenarios in" in err and "32/32" in err
+    w = Writing("always", 3)
+    for what in ("scenarios.csv", "worst/01_scenario000004", "report.md"):
+        w.step(what)
+    w.close()
+    assert "writing the outputs" in capsys.readouterr().err
+    # --quiet, or stderr not a terminal (as under pytest): silent
+    for progress in (False, True):
+        s = Solving(progress, 32, 0, "montecarlo", "design1")
+        s.update(16)
+        s.close()
+        w = Writing(progress, 2)
+        w.step()
+        w.close()
+    assert capsys.readouterr().err == ""
