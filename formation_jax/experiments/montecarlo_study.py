@@ -3,8 +3,8 @@
 chunk by chunk, and written as a table, the K worst runs and a report.
 
     DIR/scenarios.csv, scenarios.nc   one row per scenario (columns: index, the sampled
-                                      config paths, the metrics, success, num_steps,
-                                      num_rejected_steps, result_code, reason)
+                                      config paths, the metrics of metrics/table.py, success,
+                                      num_steps, num_rejected_steps, result_code, reason)
     DIR/worst/01_scenario000123/      the K worst scenarios re-run singly (pipeline.run):
                                       trajectory.nc, metrics.json, config.toml, figures
     DIR/report.md, DIR/figures/*.png  the report (experiments.montecarlo_report)
