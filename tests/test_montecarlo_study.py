@@ -134,13 +134,13 @@ def test_table_columns_and_values(reference):
     assert_row_equals_run(ds, i, m)
     assert load_nc(worst[0] / "trajectory.nc")["eta"].shape == (11, 3, 3)
     # healthy scenarios (the inert fault, vessels = []): no after-fault metrics, empty CSV cells
-    healthy = ds["faults[0].vessels"].values == "[]"
+    healthy = ds["faults[1].vessels"].values == "[]"
     assert healthy.any() and (~healthy).any()
     for c in AFTER_FAULT:
         assert np.isnan(ds[c].values[healthy]).all(), c
         assert not np.isnan(ds[c].values[~healthy]).any(), c
         assert df[c][healthy].isna().all(), c  # an empty cell
-    np.testing.assert_array_equal(ds["fault_start"].values[~healthy], ds["faults[0].start"].values[~healthy])
+    np.testing.assert_array_equal(ds["fault_start"].values[~healthy], ds["faults[1].start"].values[~healthy])
     rep = (out / "report.md").read_text()
     assert "10 of 10 scenarios solved" in rep and "figures/histograms.png" in rep
     for f in ("histograms.png", "collision_rates.png", "scatter.png", "worst_north_east.png"):
@@ -416,19 +416,19 @@ def test_after_fault_metrics_and_the_healthy_twin(tmp_path):
         "seed": 3, "width": 6, "chunk": 6, "safety_distance": 20.0, "worst": 0, "compare_healthy": True,
         "worst_metric": "peak_formation_error_after_fault_vs_healthy",
         "vary": [
-            {"path": "faults[0].vessels", "dist": "choice", "values": [[1], [2], []]},
-            {"path": "faults[0].start", "dist": "uniform", "low": 30.0, "high": 40.0},
+            {"path": "faults[1].vessels", "dist": "choice", "values": [[1], [2], []]},
+            {"path": "faults[1].start", "dist": "uniform", "low": 30.0, "high": 40.0},
             {"path": "initial.eta", "dist": "normal", "std": [2.0, 2.0, 0.02], "add": True},
         ],
     }
     out = tmp_path / "mc"
     ds = montecarlo(cfg, 6, out)
     assert ds["success"].values.all()
-    healthy = ds["faults[0].vessels"].values == "[]"
-    assert healthy.any() and (~healthy).any(), ds["faults[0].vessels"].values
+    healthy = ds["faults[1].vessels"].values == "[]"
+    assert healthy.any() and (~healthy).any(), ds["faults[1].vessels"].values
     f = ~healthy
     # the window starts at the sampled fault time
-    np.testing.assert_array_equal(ds["fault_start"].values[f], ds["faults[0].start"].values[f])
+    np.testing.assert_array_equal(ds["fault_start"].values[f], ds["faults[1].start"].values[f])
     # the whole run's closest approach is the start-up transient, before any fault
     assert np.all(ds["min_distance_time"].values < 30.0)
     assert np.all(ds["min_distance_after_fault"].values[f] > ds["min_distance"].values[f])
@@ -443,7 +443,7 @@ def test_after_fault_metrics_and_the_healthy_twin(tmp_path):
     # the report says what was studied
     rep = (out / "report.md").read_text()
     assert "## What was studied" in rep and "n = 6, seed 3" in rep and '"test study"' in rep
-    assert '`faults[0]`: blackout, vessels = [1] (varied, below), start = 5 (varied, below)' in rep
+    assert '`faults[1]`: blackout, vessels = [1] (varied, below), start = 5 (varied, below)' in rep
     for it in cfg["montecarlo"]["vary"]:
         assert f"`{it['path']}`" in rep, it["path"]
     assert "uniform from 30 to 40" in rep and 'one of [1], [2], []' in rep

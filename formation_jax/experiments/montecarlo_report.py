@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..configpath import format_path
 from ..metrics import table as metric_table
 from .statistics import rate, spearman
 from .studystore import atomic_write_text
@@ -152,16 +153,17 @@ def _fault_lines(cfg: dict, study) -> list[str]:
     varied = {it.path for it in study.items}
     out = []
     for k, f in enumerate(cfg.get("faults", [])):
+        name = format_path(("faults", k))  # 1-based, as every path a user writes
         parts = []
         for key, v in f.items():
             if key == "kind":
                 continue
-            path = f"faults[{k}].{key}"
+            path = f"{name}.{key}"
             text = f"{v:g}" if isinstance(v, float) else json.dumps(v)
             parts.append(f"{key} = {text}" + (" (varied, below)" if path in varied else ""))
         extra = [it.path.split(".", 1)[1] + " (varied, below)" for it in study.items
-                 if it.path.startswith(f"faults[{k}].") and it.path.split(".", 1)[1] not in f]
-        out.append(f"  - `faults[{k}]`: {f.get('kind', '?')}, " + ", ".join(parts + extra))
+                 if it.path.startswith(f"{name}.") and it.path.split(".", 1)[1] not in f]
+        out.append(f"  - `{name}`: {f.get('kind', '?')}, " + ", ".join(parts + extra))
     return out
 
 
