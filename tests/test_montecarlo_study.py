@@ -250,7 +250,10 @@ def test_kill9_then_rerun_equals_uninterrupted(reference, tmp_path):
     after = {f.name: f.stat().st_mtime_ns for f in (out / "chunks").glob("chunk-*.npz")}
     assert len(after) == 5 and all(after[k] == v for k, v in before.items())  # only the missing chunks computed
     assert (out / "scenarios.csv").read_bytes() == (ref_out / "scenarios.csv").read_bytes()
-    assert (out / "report.md").read_text() == (ref_out / "report.md").read_text()
+    # the same report, but for the line naming the base config (a file here, a dict in the reference)
+    rep, ref_rep = ((d / "report.md").read_text().splitlines() for d in (out, ref_out))
+    assert f"- base config: `{path}`, case D1-1, \"test study\"" in rep
+    assert [x for x in rep if not x.startswith("- base config:")] == [x for x in ref_rep if not x.startswith("- base config:")]
     assert_same_table(load_nc(out / "scenarios.nc"), ref)
 
 
