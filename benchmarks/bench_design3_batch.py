@@ -1,13 +1,13 @@
 """Benchmark: batched Design 3 throughput per core (issue 10).
 
-D3-1 (configs/design3_case1.toml) with its chosen implicit settings (Kvaerno5, Newton,
-PID 0.3/0.4), N starts perturbed by +-20 m / +-0.3 rad (benchmarks/problem.py), final
+D3-1 (configs/design3_case1.toml) with its chosen settings (or --solver / --tol), N starts perturbed by +-20 m / +-0.3 rad (benchmarks/problem.py), final
 state only, over --t-final seconds: jit(vmap(simulate.solve)) — one step sequence per
 scenario, the loop running until the slowest is done. Reported per CPU second of the
 process (and per wall second), with the steps and rejected steps per scenario and the
 compile time; N = 1 is the single-solve rate for comparison.
 
     taskset -c 1 python benchmarks/bench_design3_batch.py [--sizes 1 8 32] [--t-final 300]
+        [--solver Kvaerno5|Rodas5P|...] [--tol 1e-6]   (default: the config's solver and tolerances)
 """
 
 from __future__ import annotations
@@ -38,9 +38,23 @@ def main():
     ap.add_argument("--t-final", type=float, default=300.0)
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--json", default=str(HERE / "results_design3_batch.json"))
+    ap.add_argument("--solver", default=None, help="another solver than the config's (e.g. Kvaerno5, Rodas5P)")
+    ap.add_argument("--tol", type=float, default=None, help="rtol = atol (default: the config's)")
+    ap.add_argument("--config", default="design3_case1.toml")
     a = ap.parse_args()
-    sc = load_scenario(HERE.parent / "configs" / "design3_case1.toml")
+    sc = load_scenario(HERE.parent / "configs" / a.config)
     st = sc.settings
+    if a.solver is not None:
+        import dataclasses
+
+        kw = dict(solver=a.solver)
+        if a.solver.startswith("Kvaerno"):  # the Kvaerno settings of docs/design3_stiffness.md
+            kw.update(root_finder="Newton", newton_rtol=1e-3, newton_atol=1e-3)
+        st = dataclasses.replace(st, **kw)
+    if a.tol is not None:
+        import dataclasses
+
+        st = dataclasses.replace(st, rtol=a.tol, atol=a.tol)
     ts = jnp.array([0.0, a.t_final])
     rows = []
 
@@ -66,7 +80,7 @@ def main():
                "rejected_mean": float(np.mean(rej)), "all_ok": bool(np.all(ok)), "compile_s": compile_s}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    print(f"\nD3-1 over {a.t_final:g} s, {st.solver} (root finder {st.root_finder}), rtol = {st.rtol:g}")
+    print(f"\nD3-1 over {a.t_final:g} s, {st.solver} (root finder {st.root_finder} if Kvaerno), rtol = {st.rtol:g}")
     print("| N | scenarios per CPU-s | per wall-s | steps mean (max) | rejected mean | compile [s] |")
     print("|---|---|---|---|---|---|")
     for r in rows:

@@ -4,12 +4,15 @@ In one process, interleaved rounds (only same-run ratios count on a shared machi
   scipy_bdf        scipy solve_ivp(BDF) driven by formation_jax's jitted right-hand side and
                    jitted jacfwd Jacobian (what a user would do without an implicit JAX solver)
   fj[NAME]         formation_jax.simulate.simulate with the implicit-solver setting NAME
-                   (solver, root finder, Newton tolerance, PID coefficients; SETTINGS below)
+                   (solver, root finder, Newton tolerance, PID coefficients; SETTINGS below;
+                   rodas*: the Rosenbrock solvers of formation_jax/solvers, issue 17)
 Accuracy: max deviation of the vessels' positions at the saved times from scipy Radau at
 rtol = atol = 1e-10 (computed once, cached beside this script as an .npz).
 
     taskset -c 1 python benchmarks/bench_design3_bdf.py                 # full: 1200 s, 3 rounds
     taskset -c 1 python benchmarks/bench_design3_bdf.py --quick         # 300 s, 1 round, 3 settings
+    flock /tmp/bench.lock taskset -c 1 python benchmarks/bench_design3_bdf.py \
+        --settings newton_pid_loose rodas5p rodas5p_1e-5 --json benchmarks/results_design3_rosenbrock.json
 """
 
 from __future__ import annotations
@@ -46,6 +49,11 @@ SETTINGS = {
                                         pcoeff=0.3, icoeff=0.4),
     "kv5_newton_pid_loose_1e-5": BASE | dict(root_finder="Newton", rtol=1e-5, atol=1e-5, newton_rtol=1e-3,
                                              newton_atol=1e-3, pcoeff=0.3, icoeff=0.4),
+    # Rosenbrock (formation_jax/solvers, issue 17): no root finder
+    "rodas5p": dict(solver="Rodas5P", rtol=1e-6, atol=1e-6, max_steps=200_000, pcoeff=0.3, icoeff=0.4),
+    "rodas5p_1e-5": dict(solver="Rodas5P", rtol=1e-5, atol=1e-5, max_steps=200_000, pcoeff=0.3, icoeff=0.4),
+    "rodas5p_1e-4": dict(solver="Rodas5P", rtol=1e-4, atol=1e-4, max_steps=200_000, pcoeff=0.3, icoeff=0.4),
+    "rodas4": dict(solver="Rodas4", rtol=1e-6, atol=1e-6, max_steps=200_000, pcoeff=0.3, icoeff=0.4),
 }
 
 

@@ -695,7 +695,7 @@ def build_graph(sec: Section, r: int):
 
 def build_simulation(sec: Section, default_solver: str):
     """[simulation]: t_final, dt_save, solver, rtol, atol, max_steps, dt0, fixed_step, ..."""
-    from .simulate import ROOT_FINDERS, SOLVERS, SolverSettings
+    from .simulate import IMPLICIT_SOLVERS, ROOT_FINDER_KEYS, ROOT_FINDERS, ROSENBROCK_SOLVERS, SOLVERS, SolverSettings
 
     t0 = sec.number("t_start", 0.0)
     t1 = sec.number("t_final", positive=True)
@@ -706,6 +706,13 @@ def build_simulation(sec: Section, default_solver: str):
     if n > 2_000_000:
         raise ConfigError(f"{sec.field('dt_save')} = {dt} gives {n} output times; expected at most 2,000,000")
     solver = sec.string("solver", default_solver, choices=SOLVERS)
+    if solver in ROSENBROCK_SOLVERS:
+        for key in ROOT_FINDER_KEYS:
+            if sec.has(key):
+                raise ConfigError(
+                    f"{sec.field(key)} = {sec.raw(key)!r} is set, but {sec.field('solver')} = {solver!r} is a "
+                    f"Rosenbrock solver without a root finder; remove {key} or choose one of "
+                    f"{', '.join(repr(s) for s in IMPLICIT_SOLVERS)}")
     kw = dict(
         solver=solver,
         rtol=sec.number("rtol", 1e-8, positive=True),

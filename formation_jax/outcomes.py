@@ -13,7 +13,8 @@ diffrax's SaveAt(fn=...), and the terminal errors are evaluated at t1. Nothing
 of the trajectory is stored for a gradient. On the gradient path (kink_eps > 0) the
 slopes of the smooth |nu| are extra states inside the error norm (`_solve`); with an
 implicit solver the run path solves the accumulators' stages apart from the Newton
-iteration (`StatesApart`), so its steps are the plain solve's.
+iteration (`StatesApart`), so its steps are the plain solve's; a Rosenbrock solver forms
+its Jacobian and LU on the closed loop's state alone (solvers/rosenbrock.py, `active`).
 
     sync_energy                  int_0^T z^T L1 z dt  (z of (3.12), all links stacked; Design 2: the
                                  virtual vessels' z, its L1; Design 3: z_1^T L z_1 (3.148))
@@ -224,7 +225,13 @@ class StatesApart(optx.AbstractRootFinder):
 
 
 def states_apart(solver):
-    """The implicit `solver` (diffrax Kvaerno*) with its root finder wrapped in StatesApart."""
+    """The implicit `solver` (diffrax Kvaerno*) with its root finder wrapped in StatesApart; a
+    Rosenbrock solver with its Jacobian and LU on "x" alone (solvers.Rosenbrock, `active`:
+    the accumulators' stages follow from the same stages exactly, outside the LU)."""
+    from .solvers import Rosenbrock
+
+    if isinstance(solver, Rosenbrock):
+        return dataclasses.replace(solver, active="x")
     rf = solver.root_finder
     return eqx.tree_at(lambda s: s.root_finder, solver, StatesApart(rf, rf.rtol, rf.atol, rf.norm))
 
@@ -240,8 +247,9 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     decouple=True (the run path with an implicit solver, `trajectory_and_outcomes`): the
     implicit stages' Newton iteration runs on the closed loop's state alone and the
     accumulators' stages are solved for after it (`StatesApart`), so the steps are those of
-    the plain solve (docs/sensitivity.md)."""
-    from .simulate import _diffeqsolve
+    the plain solve (docs/sensitivity.md). A Rosenbrock solver always forms its Jacobian and
+    LU on the closed loop's state alone (`states_apart`), on both paths."""
+    from .simulate import ROSENBROCK_SOLVERS, _diffeqsolve
 
     ts = jnp.asarray(ts, dtype=float)
     Y0 = {"x": y0, "acc": jnp.zeros(3, dtype=ts.dtype)}
@@ -259,7 +267,7 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=at_ts), diffrax.SubSaveAt(t1=True, fn=at_end)])
     sol = _diffeqsolve(design, Y0, ts, settings, None, saveat, progress=progress, adjoint=adjoint,
                        vector_field=augmented_field(design, kink_eps), norm=state_norm,
-                       wrap_solver=states_apart if decouple else None)
+                       wrap_solver=states_apart if decouple or settings.solver in ROSENBROCK_SOLVERS else None)
     ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
     acc, sync_T, path_T = acc[-1], sync_T[-1], path_T[-1]
     w = after_first_fault(design.faults, ts)
@@ -309,7 +317,7 @@ def trajectory_and_outcomes(design, y0, ts, settings, progress=False):
     `aot` exports it."""
     from .simulate import IMPLICIT_SOLVERS, Trajectory, _all_finite
 
-    implicit = settings.solver in IMPLICIT_SOLVERS
+    implicit = settings.solver in IMPLICIT_SOLVERS  # Rosenbrock solvers: always apart (`_solve`)
     out, xs, sol = _solve(design, y0, ts, settings, None, True, progress, decouple=implicit)
     ts = jnp.asarray(ts, dtype=float)
     traj = Trajectory(

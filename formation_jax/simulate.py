@@ -21,8 +21,12 @@ import optimistix as optx
 
 EXPLICIT_SOLVERS = ("Tsit5", "Dopri5", "Dopri8", "Heun", "Bosh3")
 IMPLICIT_SOLVERS = ("Kvaerno3", "Kvaerno4", "Kvaerno5")
-SOLVERS = EXPLICIT_SOLVERS + IMPLICIT_SOLVERS
+# Linearly implicit (formation_jax/solvers): one Jacobian and one LU per step, no root finder.
+ROSENBROCK_SOLVERS = ("Rodas5P", "Rodas4", "Ros3P")
+SOLVERS = EXPLICIT_SOLVERS + IMPLICIT_SOLVERS + ROSENBROCK_SOLVERS
 ROOT_FINDERS = ("Chord", "VeryChord", "Newton")
+# The [simulation] keys that set the Kvaerno stages' root finder (an error with a Rosenbrock solver).
+ROOT_FINDER_KEYS = ("root_finder", "root_find_max_steps", "newton_rtol", "newton_atol")
 
 
 class SolverSettings(eqx.Module):
@@ -41,13 +45,18 @@ class SolverSettings(eqx.Module):
     dtmax: float | None = eqx.field(static=True, default=None)
     # Root finder of the implicit (Kvaerno) stages: "Chord" (optimistix, Jacobian once
     # per stage), "VeryChord" (diffrax, Jacobian once per step, reused over the stages)
-    # or "Newton" (Jacobian every iteration); tolerances newton_rtol/newton_atol.
+    # or "Newton" (Jacobian every iteration); tolerances newton_rtol/newton_atol. The
+    # Rosenbrock solvers (ROSENBROCK_SOLVERS) have none and ignore these four fields.
     root_finder: str = eqx.field(static=True, default="Chord")
     root_find_max_steps: int = eqx.field(static=True, default=10)
 
     def make_solver(self):
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
+        if self.solver in ROSENBROCK_SOLVERS:
+            from .solvers import TABLEAUX, Rosenbrock
+
+            return Rosenbrock(TABLEAUX[self.solver])
         cls = getattr(diffrax, self.solver)
         if self.solver in IMPLICIT_SOLVERS:
             tol = dict(rtol=self.newton_rtol, atol=self.newton_atol)

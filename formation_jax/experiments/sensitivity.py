@@ -52,7 +52,7 @@ from ..simulate import SolverSettings, solve
 
 ABS_EPS = 1e-4  # m/s and rad/s: the smooth |x| of the damping (B.3) on the gradient path
 # Tolerances of the gradient solves when the caller gives no settings: the config's, tightened
-# to at most these (explicit / implicit solvers); docs/sensitivity.md, "The gradient remedy".
+# to at most these (explicit / implicit and Rosenbrock solvers); docs/sensitivity.md, "The gradient remedy".
 GRADIENT_RTOL = {"explicit": 1e-10, "implicit": 1e-8}
 FORWARD_MAX_SCALARS = 4  # "auto": forward mode up to this many scalar parameters (docs/sensitivity.md)
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
@@ -146,9 +146,10 @@ def gradient_settings(settings: SolverSettings) -> SolverSettings:
     max_steps raised by the expected step growth of a 5th-order method)."""
     import dataclasses
 
-    from ..simulate import IMPLICIT_SOLVERS
+    from ..simulate import IMPLICIT_SOLVERS, ROSENBROCK_SOLVERS
 
-    tol = GRADIENT_RTOL["implicit" if settings.solver in IMPLICIT_SOLVERS else "explicit"]
+    stiff = settings.solver in IMPLICIT_SOLVERS + ROSENBROCK_SOLVERS
+    tol = GRADIENT_RTOL["implicit" if stiff else "explicit"]
     rtol, atol = min(settings.rtol, tol), min(settings.atol, tol)
     grow = max(settings.rtol / rtol, 1.0) ** 0.2
     return dataclasses.replace(settings, rtol=rtol, atol=atol, max_steps=int(settings.max_steps * grow) + 1)

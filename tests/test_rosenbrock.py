@@ -1,0 +1,287 @@
+"""The Rosenbrock solvers (formation_jax/solvers): order, stiff classics against scipy's Radau,
+dense output, the accumulators outside the LU, Design 3 against an independent reference,
+gradients against central differences, and the config edge."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from formation_jax.solvers import RODAS4, RODAS5P, ROS3P, TABLEAUX, Rosenbrock
+
+ROOT = Path(__file__).resolve().parents[1]
+TABS = {"Rodas5P": RODAS5P, "Rodas4": RODAS4, "Ros3P": ROS3P}
+
+
+# ------------------------------------------------------------------ a problem with a known solution
+LAM = -2.0
+
+
+def known_field(t, y, args=None):
+    """Non-autonomous: a' = LAM (a - sin t) + cos t, and a rotation b' = (b1, -b0)."""
+    return {"a": LAM * (y["a"] - jnp.sin(t)) + jnp.cos(t), "b": jnp.stack([y["b"][1], -y["b"][0]])}
+
+
+def known_solution(t):
+    return {"a": jnp.sin(t) + jnp.exp(LAM * t), "b": jnp.stack([jnp.cos(t), -jnp.sin(t)])}
+
+
+def _fixed(tab, h, t1=2.0, ts=None):
+    ts = jnp.asarray([t1] if ts is None else ts)
+    return diffrax.diffeqsolve(diffrax.ODETerm(known_field), Rosenbrock(tab), 0.0, t1, jnp.asarray(h),
+                               known_solution(0.0), stepsize_controller=diffrax.ConstantStepSize(),
+                               saveat=diffrax.SaveAt(ts=ts), max_steps=1000)
+
+
+def _max_err(ys, ex):
+    return max(float(jnp.max(jnp.abs(ys[k] - ex[k]))) for k in ys)
+
+
+@pytest.mark.parametrize("name", sorted(TABS))
+def test_order_of_convergence_on_a_non_autonomous_problem(name):
+    """The measured order over fixed steps 0.2 .. 0.025 is within 0.3 of the nominal order (5, 4, 3):
+    a wrong coefficient (or a missing d_i h df/dt term) drops it by one or more."""
+    tab = TABS[name]
+    hs = np.array([0.2, 0.1, 0.05, 0.025])
+    errs = [_max_err(jax.tree_util.tree_map(lambda x: x[-1], _fixed(tab, h).ys), known_solution(2.0)) for h in hs]
+    p = np.polyfit(np.log(hs), np.log(errs), 1)[0]
+    assert abs(p - tab.order) < 0.3, (name, p, errs)
+
+
+def test_the_time_derivative_term_matters():
+    """Without the h d_i df/dt terms (an autonomous-only Rosenbrock), Rodas5P drops to order ~1 here."""
+    import dataclasses
+
+    broken = dataclasses.replace(RODAS5P, d=np.zeros_like(RODAS5P.d))
+    hs = np.array([0.1, 0.05])
+    errs = [_max_err(jax.tree_util.tree_map(lambda x: x[-1], _fixed(broken, h).ys), known_solution(2.0)) for h in hs]
+    assert np.log(errs[0] / errs[1]) / np.log(2.0) < 3.0
+
+
+@pytest.mark.parametrize("name", sorted(TABS))
+def test_dense_output_equals_stepping_to_the_save_times(name):
+    """SaveAt(ts) between steps (the method's dense output) against a solve that steps exactly to
+    every save time (ClipStepSizeController(step_ts=ts)), adaptive at rtol = atol = 1e-8: within the
+    error the tolerance implies (both against the exact solution too)."""
+    tol = 1e-8
+    ts = jnp.linspace(0.0, 3.0, 31)
+    pid = diffrax.PIDController(rtol=tol, atol=tol)
+
+    def run(ctrl):
+        return diffrax.diffeqsolve(diffrax.ODETerm(known_field), Rosenbrock(TABS[name]), 0.0, 3.0, None,
+                                   known_solution(0.0), stepsize_controller=ctrl, saveat=diffrax.SaveAt(ts=ts))
+
+    dense, stepped = run(pid), run(diffrax.ClipStepSizeController(pid, step_ts=ts))
+    ex = jax.vmap(known_solution)(ts)
+    assert int(dense.stats["num_steps"]) < int(stepped.stats["num_steps"])  # save times fall inside steps
+    assert _max_err(dense.ys, stepped.ys) < 20 * tol
+    assert _max_err(dense.ys, ex) < 20 * tol and _max_err(stepped.ys, ex) < 20 * tol
+
+
+def test_passive_states_outside_the_lu_give_the_same_steps():
+    """active="x": the Jacobian and LU of "x" alone, the accumulator's stages from the block structure;
+    the same method as on the whole state (outcomes.py relies on it)."""
+
+    def field(t, Y, args=None):
+        x = Y["x"]
+        return {"x": jnp.stack([-1000.0 * (x[0] - jnp.cos(t)) + x[1], -x[1] + x[0] ** 2]),
+                "acc": jnp.stack([x[0] ** 2 + jnp.sin(t) * x[1], 1e6 * x[1] ** 2])}
+
+    Y0 = {"x": jnp.array([1.0, 0.5]), "acc": jnp.zeros(2)}
+    ts = jnp.linspace(0.0, 2.0, 9)
+
+    def run(active):
+        return diffrax.diffeqsolve(diffrax.ODETerm(field), Rosenbrock(RODAS5P, active=active), 0.0, 2.0, None, Y0,
+                                   stepsize_controller=diffrax.PIDController(rtol=1e-8, atol=1e-8),
+                                   saveat=diffrax.SaveAt(ts=ts))
+
+    whole, apart = run(None), run("x")
+    assert int(whole.stats["num_steps"]) == int(apart.stats["num_steps"])
+    for k in ("x", "acc"):
+        np.testing.assert_allclose(np.asarray(apart.ys[k]), np.asarray(whole.ys[k]), rtol=1e-12, atol=1e-12)
+
+
+# ------------------------------------------------------------------ classic stiff problems
+def _robertson(t, y, args=None):
+    a, b, c = y[0], y[1], y[2]
+    return jnp.stack([-0.04 * a + 1e4 * b * c, 0.04 * a - 1e4 * b * c - 3e7 * b * b, 3e7 * b * b])
+
+
+def _vdp(t, y, args=None, mu=1e3):
+    return jnp.stack([y[1], mu * ((1 - y[0] ** 2) * y[1]) - y[0]])
+
+
+def _diffrax(field, solver, y0, ts, tol, max_steps=200_000):
+    sol = diffrax.diffeqsolve(diffrax.ODETerm(field), solver, 0.0, float(ts[-1]), None, jnp.asarray(y0),
+                              stepsize_controller=diffrax.PIDController(rtol=tol, atol=tol * 1e-2),
+                              saveat=diffrax.SaveAt(ts=jnp.asarray(ts)), max_steps=max_steps)
+    assert sol.result == diffrax.RESULTS.successful
+    return np.asarray(sol.ys), int(sol.stats["num_steps"])
+
+
+def _radau(field, y0, ts, tol=1e-12):
+    f = jax.jit(field)
+    jac = jax.jit(jax.jacfwd(field, argnums=1))
+    sol = solve_ivp(lambda t, y: np.asarray(f(t, jnp.asarray(y))), (0.0, float(ts[-1])), np.asarray(y0),
+                    method="Radau", t_eval=np.asarray(ts), rtol=tol, atol=tol * 1e-6,
+                    jac=lambda t, y: np.asarray(jac(t, jnp.asarray(y))))
+    assert sol.status == 0
+    return sol.y.T
+
+
+@pytest.fixture(scope="module")
+def stiff_refs():
+    rob_ts = np.array([0.0, 1.0, 10.0, 1e2, 1e3, 1e4, 1e5])
+    vdp_ts = np.linspace(0.0, 3000.0, 31)  # about 1.9 periods of the relaxation oscillation (period ~1614)
+    return {
+        "robertson": (_robertson, np.array([1.0, 0.0, 0.0]), rob_ts, _radau(_robertson, [1.0, 0.0, 0.0], rob_ts)),
+        "vdp": (_vdp, np.array([2.0, 0.0]), vdp_ts, _radau(_vdp, [2.0, 0.0], vdp_ts)),
+    }
+
+
+def _rel_err(ys, ref, floor):
+    return float(np.max(np.abs(ys - ref) / (np.abs(ref) + floor)))
+
+
+@pytest.mark.parametrize("problem", ["robertson", "vdp"])
+def test_classic_stiff_problems_against_radau_as_accurate_as_kvaerno5(stiff_refs, problem):
+    """Robertson to t = 1e5 and Van der Pol with mu = 1e3 (~2 periods) at rtol = 1e-6, against scipy's
+    Radau at rtol = 1e-12: each Rosenbrock method within a small multiple of Kvaerno5's own error at
+    the same tolerances, and within 1e-3 relative."""
+    field, y0, ts, ref = stiff_refs[problem]
+    floor = 1e-8 if problem == "robertson" else 1e-3  # Robertson's y2 is ~1e-5..1e-9
+    kv, _ = _diffrax(field, diffrax.Kvaerno5(), y0, ts, 1e-6)
+    e_kv = _rel_err(kv, ref, floor)
+    for name, tab in TABS.items():
+        ys, steps = _diffrax(field, Rosenbrock(tab), y0, ts, 1e-6)
+        e = _rel_err(ys, ref, floor)
+        assert e < max(3.0 * e_kv, 1e-5) and e < 1e-3, (problem, name, e, e_kv, steps)
+
+
+# ------------------------------------------------------------------ Design 3
+def _reference(case):
+    path = ROOT / "benchmarks" / f"design3_case{case}_radau_1200.npz"
+    return dict(np.load(path))
+
+
+@pytest.fixture(scope="module", params=[1, 2])
+def design3_run(request):
+    """The D3-1 / D3-2 config with Rodas5P at rtol = atol = 1e-6 (the run path: trajectory and
+    outcome accumulators in one solve), saved every 10 s."""
+    from formation_jax.cases import load_scenario
+    from formation_jax.outcomes import simulate_outcomes
+    from formation_jax.simulate import SolverSettings
+
+    sc = load_scenario(ROOT / "configs" / f"design3_case{request.param}.toml")
+    st = SolverSettings(solver="Rodas5P", rtol=1e-6, atol=1e-6, pcoeff=0.3, icoeff=0.4)
+    ts = np.linspace(0.0, 1200.0, 121)
+    traj, out = simulate_outcomes(sc.design, sc.y0, ts, st)
+    return request.param, sc, traj, out
+
+
+@pytest.mark.slow
+def test_design3_cases_agree_with_the_radau_reference(design3_run):
+    """Every saved state of D3-1 and D3-2 (every 10 s over 1200 s) within the error rtol = 1e-6
+    implies on the ~1 km positions: 5e-3 m (the Kvaerno5 runs of the configs are 2.1e-3 m off),
+    headings 1e-4 rad, theta 5e-3; references: scipy Radau at 1e-10 (benchmarks/make_design3_reference.py)."""
+    case, sc, traj, out = design3_run
+    ref = _reference(case)
+    ys = {k: np.asarray(v) for k, v in traj.ys.items()}
+    assert bool(traj.success)
+    assert np.max(np.abs(ys["eta"][..., :2] - ref["eta"][..., :2])) < 5e-3
+    assert np.max(np.abs(ys["zeta"][:, :2] - ref["zeta"][:, :2])) < 5e-3
+    assert np.max(np.abs(ys["eta"][..., 2] - ref["eta"][..., 2])) < 1e-4
+    assert np.max(np.abs(ys["zeta"][:, 2] - ref["zeta"][:, 2])) < 1e-4
+    assert np.max(np.abs(ys["theta"] - ref["theta"])) < 5e-3
+    for k in ref:
+        scale = np.max(np.abs(ref[k])) + 1.0
+        assert np.max(np.abs(ys[k] - ref[k])) < 1e-5 * scale, k
+    # the accumulators do not change the steps: the plain solve's step count
+    assert int(traj.num_rejected_steps) < 0.1 * int(traj.num_steps)
+    assert np.isfinite(float(out.sync_energy)) and float(out.sync_energy) > 0
+
+
+@pytest.mark.slow
+def test_design3_outcome_gradients_forward_reverse_and_central_differences():
+    """sync_energy of D3-1 over 2 s through Rodas5P: forward and reverse mode (diffrax's ForwardMode,
+    RecursiveCheckpointAdjoint) against central differences, and against each other."""
+    from formation_jax.experiments.sensitivity import metric_value, problem, sensitivity
+    from formation_jax.simulate import SolverSettings
+
+    cfg = ROOT / "configs" / "design3_case1.toml"
+    wrt = ["gains.K_d[2]", "initial.eta[0][2]"]
+    st = SolverSettings(solver="Rodas5P", rtol=1e-8, atol=1e-8, max_steps=100000, pcoeff=0.3, icoeff=0.4)
+    res = {m: sensitivity(cfg, "sync_energy", wrt, mode=m, t_final=2.0, settings=st) for m in ("forward", "reverse")}
+    pb = problem(cfg, "sync_energy", wrt, t_final=2.0, settings=st)
+    f = metric_value(pb)
+    v0 = pb.values()
+    for path, h in (("gains.K_d[2]", 1e-4 * abs(float(v0["gains.K_d[2]"]))), ("initial.eta[0][2]", 1e-4)):
+        x = float(v0[path])
+        fd = (float(f({**v0, path: jnp.asarray(x + h)})) - float(f({**v0, path: jnp.asarray(x - h)}))) / (2 * h)
+        for mode, r in res.items():
+            assert r.differentiable and not r.warnings
+            assert abs(float(r.gradient[path]) - fd) <= 1e-4 * abs(fd), (mode, path, float(r.gradient[path]), fd)
+        assert float(res["forward"].gradient[path]) == pytest.approx(float(res["reverse"].gradient[path]), rel=1e-6)
+    assert res["forward"].value == pytest.approx(res["reverse"].value, rel=1e-10)
+
+
+# ------------------------------------------------------------------ the config edge
+def _config_with(solver, extra=""):
+    from tests.test_design3_config import BASE
+
+    lines = []
+    for line in BASE.splitlines():
+        if line.split("=")[0].strip() in ("solver", "root_finder", "newton_rtol", "newton_atol"):
+            continue
+        lines.append(line)
+        if line.strip() == "[simulation]":
+            lines.append(f'solver = "{solver}"')
+            if extra:
+                lines.append(extra)
+    return "\n".join(lines) + "\n"
+
+
+def test_config_selects_a_rosenbrock_solver():
+    from formation_jax.cases import scenario_from_text
+
+    sc = scenario_from_text(_config_with("Rodas4"))
+    solver = sc.settings.make_solver()
+    assert isinstance(solver, Rosenbrock) and solver.tableau is TABLEAUX["Rodas4"]
+    assert sc.settings.make_controller(None) is not None
+
+
+@pytest.mark.parametrize("extra,key", [('root_finder = "Newton"', "root_finder"), ("newton_rtol = 1e-3", "newton_rtol"),
+                                       ("root_find_max_steps = 5", "root_find_max_steps")])
+def test_root_finder_settings_with_a_rosenbrock_solver_are_an_error(extra, key):
+    from formation_jax.cases import scenario_from_text
+    from formation_jax.config import ConfigError
+
+    with pytest.raises(ConfigError) as e:
+        scenario_from_text(_config_with("Rodas5P", extra))
+    msg = str(e.value)
+    assert msg.startswith(f"simulation.{key} = ") and "'Rodas5P' is a Rosenbrock solver" in msg
+    assert "'Kvaerno5'" in msg and msg.count(". ") == 0
+
+
+def test_unknown_solver_name_is_an_error():
+    from formation_jax.cases import scenario_from_text
+    from formation_jax.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"simulation.solver = 'Rodas6' is not valid; expected one of .*'Rodas5P'"):
+        scenario_from_text(_config_with("Rodas6"))
+
+
+def test_cli_exit_2_for_a_root_finder_with_rodas(capsys):
+    from formation_jax.cli import main
+
+    code = main(["validate", str(ROOT / "configs" / "design3_case1.toml"), "--set", "simulation.solver=Rodas5P",
+                 "--set", 'simulation.root_finder="Newton"'])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Rosenbrock solver" in err[0]
