@@ -1,4 +1,4 @@
-"""Benchmark: one Design 3 solve (D3-1, configs/design3_case1.toml) against scipy's BDF (issue 10).
+"""Benchmark: one Design 3 solve (D3-1, configs/design3_case1.toml; --case 2: D3-2) against scipy's BDF (issue 10).
 
 In one process, interleaved rounds (only same-run ratios count on a shared machine):
   scipy_bdf        scipy solve_ivp(BDF) driven by formation_jax's jitted right-hand side and
@@ -32,6 +32,7 @@ from scipy.integrate import solve_ivp
 
 jax.config.update("jax_enable_x64", True)
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
 from formation_jax.cases import load_scenario  # noqa: E402
 from formation_jax.simulate import SolverSettings, simulate  # noqa: E402
 
@@ -65,11 +66,12 @@ def main():
     ap.add_argument("--bdf-rtol", type=float, default=1e-6)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--case", type=int, default=1, help="1: D3-1, 2: D3-2 (configs/design3_case{1,2}.toml)")
     a = ap.parse_args()
     if a.quick:
         a.t_final, a.rounds = 300.0, 1
         a.settings = [s for s in a.settings if s in ("newton_pid_loose", "chord_pid_loose", "verychord_pid_loose")]
-    sc = load_scenario(HERE.parent / "configs" / "design3_case1.toml")
+    sc = load_scenario(HERE.parent / "configs" / f"design3_case{a.case}.toml")
     d, y0 = sc.design, sc.y0
     ts = jnp.linspace(0.0, a.t_final, int(a.t_final) // 10 + 1)
     x0, unravel = ravel_pytree(y0)
@@ -80,7 +82,11 @@ def main():
     fn(0.0, np.asarray(x0)), jn(0.0, np.asarray(x0))
     meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "t_final": a.t_final,
             "load_start": os.getloadavg()[0], "command": "python " + " ".join(sys.argv)}
-    ref_path = HERE / f"design3_case1_radau_{int(a.t_final)}.npz"
+    ref_path = HERE / f"design3_case{a.case}_radau_{int(a.t_final)}.npz"
+    if not ref_path.exists() and a.case != 1:
+        from make_design3_reference import reference
+
+        np.savez(ref_path, **reference(a.case, a.t_final))
     if not ref_path.exists():
         t0 = time.perf_counter()
         sol = solve_ivp(fn, (0.0, a.t_final), np.asarray(x0), method="Radau", t_eval=np.asarray(ts), rtol=1e-10,
@@ -147,6 +153,7 @@ def main():
         print(f"| {row['system']} | {row['wall_s']:.2f} | {row['speedup_vs_bdf']:.2f} | {stp} | "
               f"{row['max_position_dev_m']:.1e} | {comp} |")
     print(f"load average: {meta['load_start']:.1f} at start, {meta['load_end']:.1f} at end")
+    meta["case"] = a.case
     out = Path(a.json or HERE / f"results_design3_bdf{'_quick' if a.quick else ''}.json")
     out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
     print(f"wrote {out}")

@@ -1,5 +1,5 @@
 """Design 3: the thesis cases D3-1 and D3-2 (Sec. 3.4.6) from their configs, the
-agreement of Kvaerno5 with an independent stiff reference, and the stiffness report."""
+agreement of the configs' solver (Rodas5P) with an independent stiff reference, and the stiffness report."""
 
 from __future__ import annotations
 
@@ -72,13 +72,13 @@ def test_d31_solver_effort(d31):
     """Few rejected steps with the chosen settings (numbers in docs/design3_stiffness.md)."""
     sc, res = d31
     st = res.metrics["solver"]
-    assert st["solver"] == "Kvaerno5"
+    assert st["solver"] == "Rodas5P"
     assert st["steps"] < 5000
     assert st["rejected_steps"] <= 0.2 * st["steps"]
 
 
-def test_d31_kvaerno5_agrees_with_radau_reference(d31):
-    """Kvaerno5 (rtol = atol = 1e-6, the config's settings) against scipy's Radau IIA (order 5,
+def test_d31_config_solver_agrees_with_radau_reference(d31):
+    """Rodas5P (rtol = atol = 1e-5, the config's settings) against scipy's Radau IIA (order 5,
     a different implicit method) at rtol = atol = 1e-10 with the JAX Jacobian, over the stiff
     coordination phase and the start of the LOS turn (0-200 s). Stated accuracy: positions
     within 5e-3 m (5e-6 of the ~1 km scale of the positions, i.e. the rtol), headings
@@ -105,7 +105,7 @@ def test_d31_kvaerno5_agrees_with_radau_reference(d31):
     dzeta = np.max(np.abs(np.asarray(ys["zeta"][:k, :2]) - np.asarray(ref["zeta"][:, :2])))
     dz3 = np.max(np.abs(np.asarray(ys["zeta"][:k, 2]) - np.asarray(ref["zeta"][:, 2])))
     dth = np.max(np.abs(np.asarray(ys["theta"][:k]) - np.asarray(ref["theta"])))
-    print(f"Kvaerno5 vs Radau(1e-10), 0-200 s: positions {dpos:.2e} m, F {dzeta:.2e} m, "
+    print(f"{sc.settings.solver} vs Radau(1e-10), 0-200 s: positions {dpos:.2e} m, F {dzeta:.2e} m, "
           f"headings {dpsi:.2e} rad, zeta_3 {dz3:.2e} rad, theta {dth:.2e}")
     assert dpos < 5e-3 and dzeta < 5e-3, (dpos, dzeta)
     assert dpsi < 1e-4 and dz3 < 1e-4, (dpsi, dz3)

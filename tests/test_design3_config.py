@@ -13,6 +13,9 @@ from formation_jax.config import ConfigError
 
 BASE = Path("configs/design3_case1.toml").read_text()
 CASE2 = Path("configs/design3_case2.toml").read_text()
+# D3-1 with Kvaerno5 and a root finder (the configs use Rodas5P, which has none)
+KVAERNO = BASE.replace('solver = "Rodas5P"\n', 'solver = "Kvaerno5"\nroot_finder = "Newton"\n')
+assert KVAERNO != BASE
 
 
 def edit(text, key, value, section="gains"):
@@ -34,7 +37,7 @@ def edit(text, key, value, section="gains"):
 def test_cases_load():
     sc = scenario_from_text(BASE)
     assert sc.design_name == "design3" and sc.case == "D3-1"
-    assert sc.settings.solver == "Kvaerno5"
+    assert sc.settings.solver == "Rodas5P"
     assert set(sc.y0) == {"eta", "nu", "theta", "zeta", "omega_zeta"}
     np.testing.assert_allclose(sc.y0["zeta"], [-700, 180, -np.pi])
     sc2 = scenario_from_text(CASE2)
@@ -64,7 +67,7 @@ def test_cases_load():
 )
 def test_bad_input(key, value, section, fragment):
     with pytest.raises(ConfigError) as e:
-        scenario_from_text(edit(BASE, key, value, section))
+        scenario_from_text(edit(KVAERNO if key == "root_finder" else BASE, key, value, section))
     msg = str(e.value)
     assert fragment in msg, msg
     assert "\n" not in msg
@@ -96,6 +99,6 @@ def test_relative_heading_rejects_given_headings():
 
 
 def test_root_finder_knob():
-    sc = scenario_from_text(edit(BASE, "root_finder", '"VeryChord"', "simulation"))
+    sc = scenario_from_text(edit(KVAERNO, "root_finder", '"VeryChord"', "simulation"))
     assert sc.settings.root_finder == "VeryChord"
     assert sc.settings.make_solver().root_finder.__class__.__name__ == "VeryChord"

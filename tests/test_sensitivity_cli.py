@@ -211,11 +211,11 @@ def test_run_writes_the_outcome_metrics_from_the_same_solve():
 
 @pytest.mark.slow
 def test_implicit_run_writes_the_outcome_metrics_on_the_plain_steps(tmp_path):
-    """D3-1 (Kvaerno5): `run` accumulates the outcome metrics in its one solve, and they leave
-    the steps and the trajectory as they are: the Newton iteration of the implicit stages runs
-    on the closed loop's state alone (outcomes.StatesApart). Measured: 436 steps (48 rejected)
-    either way, saved states identical; in one Newton iteration the accumulators made it
-    33811 steps over the first 100 s."""
+    """D3-1 (its config's Rodas5P): `run` accumulates the outcome metrics in its one solve, and
+    they leave the steps and the trajectory as they are: the Jacobian and the LU are the closed
+    loop's alone (solvers.Rosenbrock, active="x"; with Kvaerno5 the Newton iteration, outcomes.
+    StatesApart: 436 steps either way; in one Newton iteration the accumulators made it 33811
+    steps over the first 100 s)."""
     import jax
 
     from formation_jax.cases import load_scenario
@@ -229,14 +229,14 @@ def test_implicit_run_writes_the_outcome_metrics_on_the_plain_steps(tmp_path):
     assert all(np.isfinite(m[k]) for k in NAMES)
     sc = load_scenario(CONFIGS / "design3_case1.toml")
     plain = simulate(sc.design, sc.y0, sc.ts, sc.settings)
-    assert m["solver"]["steps"] == int(plain.num_steps) == 436
+    assert m["solver"]["steps"] == int(plain.num_steps)
     assert m["solver"]["rejected_steps"] == int(plain.num_rejected_steps)
     from formation_jax.outcomes import simulate_outcomes
 
     traj, outc = simulate_outcomes(sc.design, sc.y0, sc.ts, sc.settings)
     assert int(traj.num_steps) == int(plain.num_steps) and int(traj.num_rejected_steps) == int(plain.num_rejected_steps)
     for a, b in zip(jax.tree_util.tree_leaves(plain.ys), jax.tree_util.tree_leaves(traj.ys)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
     assert outc.as_dict()["sync_energy"] == pytest.approx(m["sync_energy"], rel=1e-12)
     # the thesis's end state (|z1| ~ 1e-5..1e-4 at 1200 s, configs/design3_case1.toml): z_1(T)^T L z_1(T) small
     assert 0.0 < m["terminal_sync_error"] < 1e-6 and m["sync_energy"] > 0.0

@@ -2,7 +2,7 @@
 
 Config tables: design, case, title, [simulation] (as every design, plus
 `root_finder` = "Chord" | "VeryChord" | "Newton" for the Kvaerno stages and
-`root_find_max_steps`), [vessels], [formation] (l, [[formation.steps]],
+`root_find_max_steps`; an error with the Rosenbrock solvers Rodas5P, Rodas4, Ros3P), [vessels], [formation] (l, [[formation.steps]],
 relative_heading, omega_l, sigma3), [path], [speed] (U_d, [[speed.steps]]),
 [gains] (A1, P1 or Q1, K_d, A_zeta, L, mu_theta, mu_zeta, rho, k_zeta3, Delta,
 sigma1, sigma2), [initial] (eta, nu, theta, zeta, omega_zeta), optional
