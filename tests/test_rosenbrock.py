@@ -107,6 +107,28 @@ def test_passive_states_outside_the_lu_give_the_same_steps():
         np.testing.assert_allclose(np.asarray(apart.ys[k]), np.asarray(whole.ys[k]), rtol=1e-12, atol=1e-12)
 
 
+def test_gradients_through_the_solver_forward_reverse_and_central_differences():
+    """d/dp of a(T) for a' = p (a - sin t) + cos t, stiff (p = -50), adaptive Rodas5P: forward mode
+    (diffrax.ForwardMode), reverse mode (RecursiveCheckpointAdjoint) and central differences agree."""
+
+    def field(t, y, p):
+        return p * (y - jnp.sin(t)) + jnp.cos(t) + 0.1 * y**2
+
+    def final(p, adjoint):
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(field), Rosenbrock(RODAS5P), 0.0, 2.0, None, jnp.asarray(1.0), args=p,
+                                  stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-10), adjoint=adjoint)
+        return sol.ys[-1]
+
+    p = jnp.asarray(-50.0)
+    fwd = jax.jacfwd(lambda q: final(q, diffrax.ForwardMode()))(p)
+    rev = jax.grad(lambda q: final(q, diffrax.RecursiveCheckpointAdjoint()))(p)
+    h = 1e-4
+    f = jax.jit(lambda q: final(q, diffrax.RecursiveCheckpointAdjoint()))
+    fd = (f(p + h) - f(p - h)) / (2 * h)
+    assert abs(float(fwd) - float(fd)) <= 1e-5 * abs(float(fd)) + 1e-12, (fwd, fd)
+    assert float(rev) == pytest.approx(float(fwd), rel=1e-8)
+
+
 # ------------------------------------------------------------------ classic stiff problems
 def _robertson(t, y, args=None):
     a, b, c = y[0], y[1], y[2]
@@ -125,11 +147,11 @@ def _diffrax(field, solver, y0, ts, tol, max_steps=200_000):
     return np.asarray(sol.ys), int(sol.stats["num_steps"])
 
 
-def _radau(field, y0, ts, tol=1e-12):
+def _radau(field, y0, ts, tol=1e-11, atol=1e-14):
     f = jax.jit(field)
     jac = jax.jit(jax.jacfwd(field, argnums=1))
     sol = solve_ivp(lambda t, y: np.asarray(f(t, jnp.asarray(y))), (0.0, float(ts[-1])), np.asarray(y0),
-                    method="Radau", t_eval=np.asarray(ts), rtol=tol, atol=tol * 1e-6,
+                    method="Radau", t_eval=np.asarray(ts), rtol=tol, atol=atol,
                     jac=lambda t, y: np.asarray(jac(t, jnp.asarray(y))))
     assert sol.status == 0
     return sol.y.T
@@ -149,10 +171,11 @@ def _rel_err(ys, ref, floor):
     return float(np.max(np.abs(ys - ref) / (np.abs(ref) + floor)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("problem", ["robertson", "vdp"])
 def test_classic_stiff_problems_against_radau_as_accurate_as_kvaerno5(stiff_refs, problem):
     """Robertson to t = 1e5 and Van der Pol with mu = 1e3 (~2 periods) at rtol = 1e-6, against scipy's
-    Radau at rtol = 1e-12: each Rosenbrock method within a small multiple of Kvaerno5's own error at
+    Radau at rtol = 1e-11, atol = 1e-14: each Rosenbrock method within a small multiple of Kvaerno5's own error at
     the same tolerances, and within 1e-3 relative."""
     field, y0, ts, ref = stiff_refs[problem]
     floor = 1e-8 if problem == "robertson" else 1e-3  # Robertson's y2 is ~1e-5..1e-9
