@@ -13,7 +13,8 @@ diffrax's SaveAt(fn=...), and the terminal errors are evaluated at t1. Nothing
 of the trajectory is stored for a gradient. On the gradient path (kink_eps > 0) the
 slopes of the smooth |nu| are extra states inside the error norm (`_solve`); with an
 implicit solver the run path solves the accumulators' stages apart from the Newton
-iteration (`StatesApart`), so its steps are the plain solve's.
+iteration (`StatesApart`), so its steps are the plain solve's; a Rosenbrock solver forms
+its Jacobian and LU on the closed loop's state alone (solvers/rosenbrock.py, `active`).
 
 The metrics themselves (names, definitions, the reductions) live in
 metrics/smooth.py; this module is the solve that accumulates them.
@@ -163,7 +164,13 @@ class StatesApart(optx.AbstractRootFinder):
 
 
 def states_apart(solver):
-    """The implicit `solver` (diffrax Kvaerno*) with its root finder wrapped in StatesApart."""
+    """The implicit `solver` (diffrax Kvaerno*) with its root finder wrapped in StatesApart; a
+    Rosenbrock solver with its Jacobian and LU on "x" alone (solvers.Rosenbrock, `active`:
+    the accumulators' stages follow from the same stages exactly, outside the LU)."""
+    from .solvers import Rosenbrock
+
+    if isinstance(solver, Rosenbrock):
+        return dataclasses.replace(solver, active="x")
     rf = solver.root_finder
     return eqx.tree_at(lambda s: s.root_finder, solver, StatesApart(rf, rf.rtol, rf.atol, rf.norm))
 
@@ -180,13 +187,14 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     decouple=True (the run path with an implicit solver, `trajectory_and_outcomes`): the
     implicit stages' Newton iteration runs on the closed loop's state alone and the
     accumulators' stages are solved for after it (`StatesApart`), so the steps are those of
-    the plain solve (docs/sensitivity.md).
+    the plain solve (docs/sensitivity.md). A Rosenbrock solver always forms its Jacobian and
+    LU on the closed loop's state alone (`states_apart`), on both paths.
 
     observe=True: the closed_loop.Observation at the output times is kept as well (in
     place of the trajectory; a study's safety metrics, metrics/safety.py).
     window_faults: the fault chain whose window weights the smooth peak (default the
     design's own; a study's healthy twin is weighted by its faulty scenario's window)."""
-    from .simulate import _diffeqsolve
+    from .simulate import ROSENBROCK_SOLVERS, _diffeqsolve
 
     ts = jnp.asarray(ts, dtype=float)
     Y0 = {"x": y0, "acc": jnp.zeros(3, dtype=ts.dtype)}
@@ -206,7 +214,7 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=at_ts), diffrax.SubSaveAt(t1=True, fn=at_end)])
     sol = _diffeqsolve(design, Y0, ts, settings, None, saveat, progress=progress, adjoint=adjoint,
                        vector_field=augmented_field(design, kink_eps), norm=state_norm,
-                       wrap_solver=states_apart if decouple else None)
+                       wrap_solver=states_apart if decouple or settings.solver in ROSENBROCK_SOLVERS else None)
     ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
     acc, sync_T, path_T = acc[-1], sync_T[-1], path_T[-1]
     w = after_fault_weight(design.faults if window_faults is None else window_faults, ts)
@@ -267,7 +275,7 @@ def trajectory_and_outcomes(design, y0, ts, settings, progress=False):
     `aot` exports it."""
     from .simulate import IMPLICIT_SOLVERS, Trajectory, _all_finite
 
-    implicit = settings.solver in IMPLICIT_SOLVERS
+    implicit = settings.solver in IMPLICIT_SOLVERS  # Rosenbrock solvers: always apart (`_solve`)
     out, xs, sol = _solve(design, y0, ts, settings, None, True, progress, decouple=implicit)
     ts = jnp.asarray(ts, dtype=float)
     traj = Trajectory(
