@@ -159,16 +159,22 @@ def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), s
                   coordination_threshold=0.1, after=None, t0=None) -> RunSummary:
     """Integrate and keep only the safety summary (metrics.summarize) and the final state.
 
-    The closed loop's Observation is saved at `ts` through SaveAt(fn=...), so memory per
-    scenario is a few scalars per output time; nothing else of the trajectory is kept.
+    The states at `ts` are saved during the solve and the closed loop's Observation is
+    evaluated on them afterwards, vmapped over the output times, inside the same compiled
+    call: nothing but the summary and the final state leaves it. (Evaluating `observe`
+    inside the solve through SaveAt(fn=...) gives the same values but, under vmap, runs
+    the whole closed loop for every lane at every save iteration of the slowest lane:
+    2.5x the solve of the Design 1 study instead of 1.2x, benchmarks/RESULTS.md, "The
+    study gap".) Memory per scenario: the state at every output time, during the call.
     Pure: vmap it over scenarios (experiments.montecarlo)."""
     from .metrics import summarize
 
     ts = jnp.asarray(ts, dtype=float)
-    saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=design.observe), diffrax.SubSaveAt(t1=True)])
+    saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)])
     sol = _diffeqsolve(design, y0, ts, settings, t0, saveat)
-    obs, final = sol.ys
+    ys, final = sol.ys
     final = jax.tree_util.tree_map(lambda x: x[-1], final)
+    obs = jax.vmap(design.observe)(ts, ys)
     ok = (sol.result == diffrax.RESULTS.successful) & _all_finite(final) & _all_finite(obs.min_distance)
     return RunSummary(
         success=ok,

@@ -204,8 +204,63 @@ def stack_designs(trees, names=None):
 
 
 # ---------------------------------------------------------------------- blocks
-def _lanes(base, params, y0s, ts, settings, vary, summary, safety):
+class Constants:
+    """The parameters a study shares across all its scenarios, as one hashable static
+    argument of the compiled block: compiled in as constants, so XLA folds them (the zero
+    entries of diagonal gains, the vessel models, the path) instead of carrying a copy per
+    lane (benchmarks/RESULTS.md, "The study gap"). `leaves[k]` is None where leaf k of the
+    flattened parameters varies between scenarios (those stay traced and batched)."""
+
+    def __init__(self, treedef, leaves):
+        import hashlib
+
+        self.treedef = treedef
+        self.leaves = tuple(None if x is None else np.asarray(x) for x in leaves)
+        h = hashlib.sha256(str(treedef).encode())
+        for x in self.leaves:
+            h.update(b"-" if x is None else f"{x.dtype}{x.shape}".encode() + np.ascontiguousarray(x).tobytes())
+        self._digest = h.hexdigest()
+
+    def __hash__(self):
+        return hash(self._digest)
+
+    def __eq__(self, other):
+        return isinstance(other, Constants) and other._digest == self._digest
+
+    def split(self, params) -> list:
+        """The batched part of `params` (leading axis N): its varying leaves, None elsewhere."""
+        leaves = jax.tree_util.tree_leaves(params)
+        return [x if c is None else None for x, c in zip(leaves, self.leaves)]
+
+    def merge(self, batched):
+        """One scenario's parameters from its batched part and the constants."""
+        leaves = [b if c is None else jnp.asarray(c) for b, c in zip(batched, self.leaves)]
+        return jax.tree_util.tree_unflatten(self.treedef, leaves)
+
+    def mismatch(self, params) -> list[int]:
+        """Indices of the constant leaves that some scenario of `params` does not share."""
+        leaves = jax.tree_util.tree_leaves(params)
+        return [k for k, (x, c) in enumerate(zip(leaves, self.leaves))
+                if c is not None and not np.all(np.asarray(x) == c[None])]
+
+    def without(self, ks) -> "Constants":
+        """The same with leaves `ks` turned into varying ones."""
+        return Constants(self.treedef, [None if k in ks else c for k, c in enumerate(self.leaves)])
+
+
+def constants_of(reference, others) -> Constants:
+    """Constants of parameter trees (one scenario each, identical structure): the leaves of
+    `reference` that equal those of every tree in `others`."""
+    ref, treedef = jax.tree_util.tree_flatten(reference)
+    rest = [jax.tree_util.tree_leaves(o) for o in others]
+    keep = [x if all(np.array_equal(np.asarray(x), np.asarray(o[k])) for o in rest) else None for k, x in enumerate(ref)]
+    return Constants(treedef, keep)
+
+
+def _lanes(base, params, y0s, ts, settings, vary, summary, safety, constants=None):
     def one(p, y0):
+        if constants is not None:
+            p = constants.merge(p)
         out = summary(vary(base, p), y0, ts, settings, safety)
         out["metrics"] = {k: jnp.where(out["success"], v, jnp.nan) for k, v in out["metrics"].items()}
         return out
@@ -214,16 +269,16 @@ def _lanes(base, params, y0s, ts, settings, vary, summary, safety):
 
 
 @eqx.filter_jit
-def _block(base, params, y0s, ts, settings, vary, summary, safety, mesh):
-    """One block: cached on (shapes, settings, vary, summary, mesh), so every block of
-    every call with the same width shares one compilation."""
+def _block(base, params, y0s, ts, settings, vary, summary, safety, mesh, constants=None):
+    """One block: cached on (shapes, settings, vary, summary, mesh, constants), so every
+    block of every call with the same width shares one compilation."""
     if mesh is None:
-        return _lanes(base, params, y0s, ts, settings, vary, summary, safety)
+        return _lanes(base, params, y0s, ts, settings, vary, summary, safety, constants)
     P = jax.sharding.PartitionSpec
     base_dyn, base_static = eqx.partition(base, eqx.is_array)
 
     def local(bd, p, y, t, s):
-        return _lanes(eqx.combine(bd, base_static), p, y, t, settings, vary, summary, s)
+        return _lanes(eqx.combine(bd, base_static), p, y, t, settings, vary, summary, s, constants)
 
     spec = P("batch")
     return jax.shard_map(local, mesh=mesh, in_specs=(P(), spec, spec, P(), P()), out_specs=spec, check_vma=False)(
@@ -249,7 +304,8 @@ class Engine:
     local devices)."""
 
     def __init__(self, ts, settings: SolverSettings, width: int = 16, devices=None, summary=StudySummary(),
-                 safety_distance: float = 0.0):
+                 safety_distance: float = 0.0, constants: Constants | None = None):
+        self.constants = constants
         self.devices = list(devices) if devices is not None else jax.local_devices()
         self.width = int(width)
         self.block = self.width * len(self.devices)
@@ -272,20 +328,26 @@ class Engine:
         k = int(jax.tree_util.tree_leaves(y0s)[0].shape[0])
         if not 0 < k <= self.block:
             raise ValueError(f"a block holds 1 to {self.block} scenarios, got {k}")
+        if self.constants is not None:
+            bad = self.constants.mismatch(params)
+            if bad:  # a leaf the study's probes did not vary: from now on it is a varying one
+                self.constants = self.constants.without(bad)
+            params = self.constants.split(params)
         p, y = _pad(params, self.block), _pad(y0s, self.block)
+        c = self.constants
         if self.mode == "per_device":
             outs = []  # dispatched asynchronously: the devices run concurrently
             for j, d in enumerate(self.devices):
                 sl = slice(j * self.width, (j + 1) * self.width)
                 pj, yj, tj, sj = jax.device_put((_take(p, sl), _take(y, sl), self.ts, self.safety), d)
-                outs.append(_block(base, pj, yj, tj, self.settings, vary, self.summary, sj, None))
+                outs.append(_block(base, pj, yj, tj, self.settings, vary, self.summary, sj, None, c))
             out = concat([jax.tree_util.tree_map(np.asarray, o) for o in outs])
             return jax.tree_util.tree_map(lambda x: x[:k], out)
         if self.sharding is not None:
             p, y = jax.device_put((p, y), self.sharding)
         else:
             p, y = jax.device_put((p, y), self.devices[0])
-        out = _block(base, p, y, self.ts, self.settings, vary, self.summary, self.safety, self.mesh)
+        out = _block(base, p, y, self.ts, self.settings, vary, self.summary, self.safety, self.mesh, c)
         return jax.tree_util.tree_map(lambda x: np.asarray(x)[:k], out)
 
 

@@ -21,10 +21,11 @@ import copy
 import time
 from dataclasses import dataclass, field
 
+import jax
 import numpy as np
 
 from ..config import ConfigError, Section
-from .montecarlo import Engine, StudySummary, combine, failure_reasons, stack_designs
+from .montecarlo import Engine, StudySummary, combine, constants_of, failure_reasons, stack_designs
 from .study import Study, apply, draw, item_where, probe_configs, row_values
 
 STATUS = ("success", "num_steps", "num_rejected_steps", "result_code", "reason")
@@ -72,6 +73,7 @@ class Base:
     text: str
     scenario: object
     raw: object
+    probes: list = field(default_factory=list)  # designs of check_study's probe scenarios
 
 
 def base_of(cfg: dict, text: str = "") -> Base:
@@ -93,6 +95,7 @@ def check_study(cfg: dict, study: Study, text: str = "") -> Base:
         except ConfigError as e:
             raise ConfigError(f"{where}: {e}") from None
         check_structure(sc, base.raw, where)
+        base.probes.append(sc.design)
     return base
 
 
@@ -225,10 +228,22 @@ def compute(source, indices, base: Base, engine: Engine, on_block=None, timing=N
         yield tab
 
 
+def study_constants(base: Base):
+    """The design parameters that no probe of the study varies (montecarlo.Constants):
+    compiled in as constants instead of being batched. The probes sit at the edges of
+    every varied item (study.probe_configs), so they vary every leaf a draw can vary; a
+    leaf a later block varies all the same becomes a varying one from that block on
+    (Engine.solve)."""
+    _, arrays = stack_designs([base.raw.design, *base.probes])
+    ref = jax.tree_util.tree_map(lambda x: x[0], arrays)
+    rows = [jax.tree_util.tree_map(lambda x, k=k: x[k], arrays) for k in range(1, 1 + len(base.probes))]
+    return constants_of(ref, rows)
+
+
 def engine_for(base: Base, width: int, safety_distance: float, devices=None) -> Engine:
     summary = StudySummary(float(base.scenario.options.get("coordination_threshold", 0.1)))
     return Engine(base.scenario.ts, base.scenario.settings, width=width, devices=devices, summary=summary,
-                  safety_distance=safety_distance)
+                  safety_distance=safety_distance, constants=study_constants(base))
 
 
 def progress_bar(total, initial, enabled, desc):

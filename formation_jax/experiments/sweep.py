@@ -52,8 +52,9 @@ def parse_axis(spec: str) -> tuple[str, np.ndarray]:
     return path, values
 
 
-def check_grid(cfg: dict, axes, base_raw) -> None:
-    """Each path must hold a number in the config, and the grid's corners must build."""
+def check_grid(cfg: dict, axes, base_raw) -> list:
+    """Each path must hold a number in the config, and the grid's corners must build;
+    returns the corners' designs (the probes of studies.study_constants)."""
     seen = set()
     for path, _ in axes:
         if path in seen:
@@ -62,6 +63,7 @@ def check_grid(cfg: dict, axes, base_raw) -> None:
         if not has_path(cfg, path):
             set_path(cfg, path, 0.0)  # raises if it cannot be set; the corner builds check the rest
     src = GridSource(cfg, axes)
+    probes = []
     corners = {0, src.n - 1} | {int(np.ravel_multi_index(tuple(s - 1 if k == j else 0 for k, s in enumerate(src.shape)), src.shape)) for j in range(len(axes))}
     for i in sorted(corners):
         conf, row = src.config_for(i)
@@ -72,6 +74,8 @@ def check_grid(cfg: dict, axes, base_raw) -> None:
         except ConfigError as e:
             raise ConfigError(f"{where}: {e}") from None
         check_structure(sc, base_raw, where)
+        probes.append(sc.design)
+    return probes
 
 
 def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), devices=None, progress=False,
@@ -86,7 +90,7 @@ def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), device
     if not axes:
         raise ConfigError("a sweep needs at least one --grid path=low:high:count")
     base = base_of(cfg, text)
-    check_grid(strip_study(cfg), axes, base.raw)
+    base.probes.extend(check_grid(strip_study(cfg), axes, base.raw))
     names = summary_fields(base.scenario.design)
     if metric not in names:
         raise ConfigError(f"--metric {metric!r} is not a metric; expected one of {', '.join(names)}")
