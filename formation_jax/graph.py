@@ -1,11 +1,17 @@
 """Communication graph: incidence matrix (2.10) and the checks of Assumption 1.
 
 Edges are given as pairs (m, n) of 1-based vessel numbers, m the positive end.
-All checks run once, at the edge (config/API), in NumPy.
+All checks run once, at the edge (config/API), in NumPy. The designs evaluate the
+graph through its edge list (`Links`: gathers and segment sums, O(r + p) per
+evaluation); the dense B stays their public field and the tests' oracle.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -75,3 +81,71 @@ def check_assumption1(edges, r: int, field: str = "graph.edges") -> None:
             f"{field}: the graph has a cycle ({len(edges)} edges for {r} vessels); "
             f"Assumption 1 needs a tree with exactly {r - 1} edges"
         )
+
+
+# ------------------------------------------------------------------ edge list
+class Links(NamedTuple):
+    """The links of a graph as an edge list (0-based vessel indices), the sparse form of B:
+    link k runs from heads[k] (b_ik = +1) to tails[k] (b_ik = -1). Hashable, so a design
+    holds it as a static field: the indices are known at trace time and an evaluation
+    costs O(r + p) gathers and segment sums instead of the O(r p) of a dense B."""
+
+    heads: tuple
+    tails: tuple
+    r: int
+
+    @property
+    def p(self) -> int:
+        return len(self.heads)
+
+
+def links_of(B) -> Links | None:
+    """The edge list of an incidence matrix B (r, p) whose every column holds one +1 and one
+    -1 (2.10); None if B is not concrete (a tracer) or not of that form."""
+    try:
+        Bn = np.asarray(B, dtype=float)
+    except Exception:  # a tracer: no values at construction
+        return None
+    if Bn.ndim != 2:
+        return None
+    r, p = Bn.shape
+    heads, tails = np.argmax(Bn == 1.0, axis=0), np.argmax(Bn == -1.0, axis=0)
+    expected = np.zeros_like(Bn)
+    expected[heads, np.arange(p)] = 1.0
+    expected[tails, np.arange(p)] -= 1.0
+    if p and not np.array_equal(expected, Bn):
+        return None
+    return Links(tuple(int(i) for i in heads), tuple(int(i) for i in tails), int(r))
+
+
+def link_differences(links: Links, x):
+    """z_k = sum_i b_ik x_i = x_heads[k] - x_tails[k] (B^T x of (3.12)) for x (r, n): (p, n)."""
+    return x[np.asarray(links.heads, dtype=np.int32)] - x[np.asarray(links.tails, dtype=np.int32)]
+
+
+def link_sums(links: Links, g):
+    """sum_k b_ik g_k (B g of (3.11)) for g (p, n): (r, n), by two segment sums."""
+    h = np.asarray(links.heads, dtype=np.int32)
+    t = np.asarray(links.tails, dtype=np.int32)
+    return (jax.ops.segment_sum(g, h, num_segments=links.r) - jax.ops.segment_sum(g, t, num_segments=links.r))
+
+
+def is_block_diagonal(L, n: int = 3) -> bool | None:
+    """Whether the (n p, n p) matrix L is block diagonal with n x n blocks; None if L is not
+    concrete (a tracer)."""
+    try:
+        Ln = np.asarray(L, dtype=float)
+    except Exception:
+        return None
+    if Ln.ndim != 2 or Ln.shape[0] != Ln.shape[1] or Ln.shape[0] % n:
+        return None
+    p = Ln.shape[0] // n
+    mask = np.kron(np.eye(p), np.ones((n, n))) == 0
+    return bool(np.all(Ln[mask] == 0))
+
+
+def diagonal_blocks(L, n: int = 3):
+    """The p diagonal n x n blocks of an (n p, n p) matrix: (p, n, n), one gather."""
+    p = L.shape[-1] // n
+    k = np.arange(p)
+    return jnp.reshape(L, L.shape[:-2] + (p, n, p, n))[..., k, :, k, :]

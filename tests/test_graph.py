@@ -170,3 +170,40 @@ def test_custom_field_name_and_error_type():
     with pytest.raises(GraphError, match=r"^scenario\.links: "):
         check_assumption1([(1, 2), (2, 1)], 2, field="scenario.links")
     assert issubclass(GraphError, ValueError)
+
+
+# ------------------------------------------------------------------ edge list (sparse B)
+@settings(max_examples=40, deadline=None)
+@given(trees(r_min=2, r_max=30), st.integers(0, 2**31 - 1))
+def test_edge_list_equals_the_dense_incidence_matrix(tree, seed):
+    """z = B^T x (3.12) by gathers and B g (3.11) by segment sums equal the dense B products on
+    random trees up to r = 30, and the block-diagonal |z|_L1^2 equals the full quadratic form."""
+    from formation_jax.graph import diagonal_blocks, is_block_diagonal, link_differences, link_sums, links_of
+
+    r, edges = tree
+    B = incidence_matrix(edges, r)
+    links = links_of(B)
+    assert links.p == r - 1 and links.r == r
+    assert [(h + 1, t + 1) for h, t in zip(links.heads, links.tails)] == [tuple(e) for e in edges]
+    rng = np.random.default_rng(seed)
+    x, g = rng.standard_normal((r, 3)), rng.standard_normal((r - 1, 3))
+    np.testing.assert_allclose(np.asarray(link_differences(links, x)), B.T @ x, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(link_sums(links, g)), B @ g, rtol=1e-13, atol=1e-13)
+    blocks = rng.uniform(0.5, 2.0, (r - 1, 3))
+    L1 = np.zeros((3 * (r - 1), 3 * (r - 1)))
+    for k in range(r - 1):
+        L1[3 * k:3 * k + 3, 3 * k:3 * k + 3] = np.diag(blocks[k])
+    assert is_block_diagonal(L1)
+    zf = g.reshape(-1)
+    quad = np.einsum("ki,kij,kj->", g, np.asarray(diagonal_blocks(L1)), g)
+    assert quad == pytest.approx(zf @ L1 @ zf, rel=1e-13)
+    if r > 2:  # one coupling entry between two links: not block diagonal
+        L1[0, 3] = L1[3, 0] = 0.1
+        assert not is_block_diagonal(L1)
+
+
+def test_links_of_rejects_a_matrix_that_is_not_an_incidence_matrix():
+    from formation_jax.graph import links_of
+
+    assert links_of(np.array([[1.0, 0.0], [1.0, 1.0], [-1.0, -1.0]])) is None
+    assert links_of(np.array([[2.0], [-1.0]])) is None

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 
 import numpy as np
 
-from .. import checks
+from .. import checks, graph
 from ..activation import Exponential, One, QuadraticPotential
 from ..closed_loop import Control
 from ..faults import NoFaults
@@ -77,6 +77,18 @@ class GroupAgreement(Design):
     # Frame of the damping gain: "body" (thesis (3.9): -K_d zeta_i) or "earth" (the
     # conference paper of Appendix D, its (19): -R(psi_i)^T K_d (x0_i_dot - v_d)).
     damping_frame: str = eqx.field(static=True, default="body")
+    # Trace-time structure of the graph and of L1 (derived from B and L1 when they are
+    # concrete at construction): the edge list (graph.Links) that replaces the dense B in
+    # every evaluation, and whether L1 is block diagonal (then |z|_L1^2 = sum_k z_k^T L1_k z_k).
+    # None (B or L1 were tracers): the dense forms are used.
+    links: graph.Links | None = eqx.field(static=True, kw_only=True, default=None)
+    L1_block_diagonal: bool | None = eqx.field(static=True, kw_only=True, default=None)
+
+    def __post_init__(self):
+        if self.links is None:
+            self.links = graph.links_of(self.B)
+        if self.L1_block_diagonal is None:
+            self.L1_block_diagonal = graph.is_block_diagonal(self.L1, 3)
 
     def __check_init__(self):
         if self.damping_frame not in ("body", "earth"):
@@ -101,6 +113,18 @@ class GroupAgreement(Design):
     def r(self):
         return self.B.shape[0]
 
+    def link_differences(self, x):
+        """(B^T (x) I) x: x_heads[k] - x_tails[k] for every link k, shape (p, n)."""
+        if self.links is None:
+            return linalg3.matmul(self.B.T, x)
+        return graph.link_differences(self.links, x)
+
+    def link_sums(self, g):
+        """(B (x) I) g: sum_k b_ik g_k for every vessel i, shape (r, n)."""
+        if self.links is None:
+            return linalg3.matmul(self.B, g)
+        return graph.link_sums(self.links, g)
+
     def formation_jet(self, t):
         """(l, l_dot, l_ddot) of the formation at t, each (r, 3), by nested jvps of the schedule."""
         first = lambda tt: jax.jvp(self.formation, (tt,), (unit_rate(tt),))  # noqa: E731
@@ -124,7 +148,7 @@ class GroupAgreement(Design):
 
     def sync_errors(self, x0):
         """z_k = sum_i b_ik x_0i (3.12), orientation by Algorithm 1; shape (p, 3)."""
-        z = linalg3.matmul(self.B.T, x0)
+        z = self.link_differences(x0)
         return with_heading(z, angle_error(z[:, 2], 0.0))
 
     def path_error(self, x0_leader, theta):
@@ -139,10 +163,16 @@ class GroupAgreement(Design):
         received, so it drops out of |z|_L1^2 (faults.LinkLoss)."""
         if links is not None:
             z = z * links[:, None]
-        zf = z.reshape(-1)
-        sz = linalg3.quadratic(zf, self.L1)
+        sz = self.link_energy(z)
         sq = linalg3.quadratic(q, self.L2)
         return self.sigma1(sz), self.sigma2(sz), self.beta(sq)
+
+    def link_energy(self, z):
+        """|z|_L1^2 = z^T L1 z (3.17) of the stacked z (p, 3): O(p) with a block-diagonal L1
+        (sum_k z_k^T L1_k z_k), the full quadratic form otherwise."""
+        if self.L1_block_diagonal:
+            return jnp.sum(linalg3.quadratic(z, graph.diagonal_blocks(self.L1, 3)))
+        return linalg3.quadratic(z.reshape(-1), self.L1)
 
     def guidance_terms(self, eta, theta, t, links=None):
         """The guidance layer at once: x0, z, q, the activations, v_s, v_d (3.19) and
@@ -182,7 +212,7 @@ class GroupAgreement(Design):
         gam = self.potential.gradient(z)  # (p, 3)
         if links is not None:
             gam = gam * links[:, None]
-        force = linalg3.matmul(self.B, gam)  # (r, 3), Earth frame
+        force = self.link_sums(gam)  # (r, 3), Earth frame
         return -rotate(eta[:, 2], force, transpose=True)
 
     def f2_given(self, eta_i, nu_i, v_d, l_i, l_dot_i):
