@@ -202,8 +202,8 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
         Y0["kink"] = {k: KINK_SCALE * kink_indicator(jnp.asarray(y0[k]), kink_eps) for k in VELOCITIES if k in y0}
 
     def at_ts(t, Y, args):
-        if observe:
-            return _sample_observed(design, t, Y["x"])
+        if observe:  # the state only; observed after the solve (below)
+            return Y["x"]
         s = _sample(design, t, Y["x"])
         return (s, Y["x"]) if keep_trajectory else (s, None)
 
@@ -215,7 +215,15 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     sol = _diffeqsolve(design, Y0, ts, settings, None, saveat, progress=progress, adjoint=adjoint,
                        vector_field=augmented_field(design, kink_eps), norm=state_norm,
                        wrap_solver=states_apart if decouple or settings.solver in ROSENBROCK_SOLVERS else None)
-    ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
+    if observe:
+        # The Observation is evaluated on the saved states after the solve, vmapped over the
+        # output times. Evaluated inside it through SaveAt(fn=...) it gives the same values
+        # but, under a study's vmap, runs the closed loop for every lane at every save
+        # iteration of the slowest lane (benchmarks/RESULTS.md, "The study gap").
+        saved, (acc, (sync_T, path_T), x_T) = sol.ys
+        (sync_t, dist_t, limit_t), xs = jax.vmap(lambda t, x: _sample_observed(design, t, x))(ts, saved)
+    else:
+        ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
     acc, sync_T, path_T = acc[-1], sync_T[-1], path_T[-1]
     w = after_fault_weight(design.faults if window_faults is None else window_faults, ts)
     peak = smooth_peak(sync_t, w)

@@ -168,10 +168,10 @@ def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, 
 def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), safety_distance=10.0,
                   coordination_threshold=0.1, window=None, healthy_of=None) -> RunSummary:
     """Integrate and keep only the metrics (metrics.SafetySummary and metrics.Outcomes) and
-    the final state: the closed loop's Observation is saved at `ts` through SaveAt(fn=...)
-    and the outcome integrals are accumulated as extra states (outcomes.solve_observed), so
-    memory per scenario is a few scalars per output time; nothing else of the trajectory
-    is kept. `window` (a metrics.FaultWindow; default the design's own) says where the
+    the final state: the states at `ts` are saved during the solve and the closed loop's
+    Observation is evaluated on them afterwards inside the same compiled call, and the
+    outcome integrals are accumulated as extra states (outcomes.solve_observed); only the
+    metrics and the final state leave the call. `window` (a metrics.FaultWindow; default the design's own) says where the
     after-fault metrics start; `healthy_of`: the faulty design whose window a healthy twin
     is measured over. Pure: vmap it over scenarios (experiments.montecarlo)."""
     from .metrics import fault_window, summarize

@@ -62,8 +62,9 @@ def parse_axis(spec: str) -> tuple[str, np.ndarray]:
     return path, values
 
 
-def check_grid(cfg: dict, axes, base_raw) -> None:
-    """Each path must hold a number in the config, and the grid's corners must build."""
+def check_grid(cfg: dict, axes, base_raw) -> list:
+    """Each path must hold a number in the config, and the grid's corners must build;
+    returns the corners' designs (the probes of studies.study_constants)."""
     seen = set()
     for path, _ in axes:
         if path in seen:
@@ -71,6 +72,7 @@ def check_grid(cfg: dict, axes, base_raw) -> None:
         seen.add(path)
         check_path(cfg, path)  # the sentence of --set for an unknown path; the corner builds check the values
     src = GridSource(cfg, axes)
+    probes = []
     corners = {0, src.n - 1} | {int(np.ravel_multi_index(tuple(s - 1 if k == j else 0 for k, s in enumerate(src.shape)), src.shape)) for j in range(len(axes))}
     for i in sorted(corners):
         conf, row = src.config_for(i)
@@ -81,6 +83,8 @@ def check_grid(cfg: dict, axes, base_raw) -> None:
         except ConfigError as e:
             raise ConfigError(f"{where}: {e}") from None
         check_structure(sc, base_raw, where)
+        probes.append(sc.design)
+    return probes
 
 
 def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), devices=None, progress=False,
@@ -99,7 +103,7 @@ def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), device
     if not axes:
         raise ConfigError("a sweep needs at least one --grid path=low:high:count")
     base = base_of(cfg, text)
-    check_grid(strip_study(cfg), axes, base.raw)
+    base.probes.extend(check_grid(strip_study(cfg), axes, base.raw))
     mc = cfg.get("montecarlo", {})
     if compare_healthy is None:
         compare_healthy = mc.get("compare_healthy", False)
