@@ -34,7 +34,7 @@ sys.path.insert(0, str(HERE))
 from baseline_numpy import from_design  # noqa: E402
 
 from formation_jax.cases import load_scenario  # noqa: E402
-from formation_jax.experiments.montecarlo import perturb_initial_states, solve_batch  # noqa: E402
+from formation_jax.experiments.batch import perturb_initial_states, solve_batch  # noqa: E402
 from formation_jax.simulate import SolverSettings  # noqa: E402
 
 

@@ -15,8 +15,8 @@ import argparse
 import json
 import time
 
-from formation_jax.experiments.montecarlo_study import prepare
-from formation_jax.experiments.studies import MonteCarloSource, compute, engine_for
+from formation_jax.experiments.study_command import prepare
+from formation_jax.experiments.runner import MonteCarloSource, compute, engine_for
 
 
 def measure(config, width, blocks, healthy):

@@ -9,7 +9,7 @@ shared machine):
   fj_many[S]     formation_jax.simulate.solve_many (one shared-step solve of the batch,
                  scenario axis innermost) with solver S, jit-compiled once
   fj_vmap        jit(vmap(simulate.solve)): one diffrax solve per scenario, vmapped
-  fj_montecarlo  experiments.montecarlo.solve_batch (the Monte Carlo engine itself)
+  fj_montecarlo  experiments.batch.solve_batch (the Monte Carlo engine itself)
   lsoda, dop853  numbalsoda with a numba right-hand side, the loop over starts inside
                  numba (benchmarks/peer_numba.py; Design 1 only)
   scipy_rk45     scipy solve_ivp(RK45) over the NumPy right-hand side of baseline_numpy.py,
@@ -52,7 +52,7 @@ sys.path.insert(0, str(HERE))
 import problem  # noqa: E402
 
 from formation_jax import simulate  # noqa: E402
-from formation_jax.experiments import montecarlo  # noqa: E402
+from formation_jax.experiments import batch  # noqa: E402
 
 STAGES = {"Tsit5": 6, "Dopri5": 6, "Dopri8": 12, "Bosh3": 3, "Heun": 2}
 PEAK_FLOPS_PER_CYCLE = 32  # FP64, AVX-512: 2 FMA units x 8 lanes x 2 flops
@@ -216,7 +216,7 @@ def main():
             lambda o: (np.asarray(o.num_steps), np.asarray(o.num_rejected_steps)))
 
     def mc():
-        return montecarlo.solve_batch(d, same_design, params, y0s, ts, st, chunk_size=min(args.chunk, N),
+        return batch.solve_batch(d, same_design, params, y0s, ts, st, chunk_size=min(args.chunk, N),
                                       summary=no_summary)
 
     add("fj_montecarlo", mc, lambda o: o.final_state["eta"], lambda o: (o.num_steps, o.num_rejected_steps))

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, toml_value
-from .configpath import format_index
+from .config.paths import format_index
 from .run_folder import RunFolder
 
 VESSEL_STYLES = ["-", "--", ":", "-."]

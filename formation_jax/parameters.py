@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .config import ConfigError, parse_array
-from .configpath import check_path, format_path, lookup, split_indices
+from .config.paths import check_path, format_path, lookup, split_indices
 from .gains import block_diagonal, is_full, lyapunov_Q, lyapunov_solve, matrix, per_vessel
 
 
@@ -317,7 +317,7 @@ def _is_matrix_gain(base: Parameter) -> bool:
 
 
 def resolve(scenario, path: str) -> Parameter:
-    """The Parameter at a config path of the scenario (formation_jax.configpath, 1-based);
+    """The Parameter at a config path of the scenario (formation_jax.config.paths, 1-based);
     a ConfigError naming the valid paths otherwise.
 
     A path may end in indices into its config field (`initial.eta[1,3]`, `gains.K_d[3]`):

@@ -173,7 +173,7 @@ def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), s
     outcome integrals are accumulated as extra states (outcomes.solve_observed); only the
     metrics and the final state leave the call. `window` (a metrics.FaultWindow; default the design's own) says where the
     after-fault metrics start; `healthy_of`: the faulty design whose window a healthy twin
-    is measured over. Pure: vmap it over scenarios (experiments.montecarlo)."""
+    is measured over. Pure: vmap it over scenarios (experiments.batch)."""
     from .metrics import fault_window, summarize
     from .outcomes import solve_observed
 

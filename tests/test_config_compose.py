@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from formation_jax.cases import build_scenario, load_scenario, resolved_config
 from formation_jax.cli import main
 from formation_jax.config import ConfigError, dump_toml, load_config
-from formation_jax.configpath import apply_overrides, format_path, parse_override, parse_path
+from formation_jax.config.paths import apply_overrides, format_path, parse_override, parse_path
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 BASE = (CONFIGS / "design1_case1.toml").read_text()

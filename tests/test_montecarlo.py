@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from formation_jax.cases import load_scenario
-from formation_jax.experiments.montecarlo import default_summary, perturb_initial_states, solve_batch
+from formation_jax.experiments.batch import default_summary, perturb_initial_states, solve_batch
 from formation_jax.simulate import SolverSettings, solve
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"

@@ -17,8 +17,8 @@ import pytest
 from formation_jax.cli import main
 from formation_jax.config import load_config
 from formation_jax.config import dump_toml as dumps
-from formation_jax.configpath import set_path
-from formation_jax.experiments.montecarlo_study import montecarlo
+from formation_jax.config.paths import set_path
+from formation_jax.experiments.study_command import montecarlo
 from formation_jax.experiments.statistics import wilson_interval
 from formation_jax.metrics import table as metric_table
 
@@ -158,8 +158,8 @@ def test_same_table_for_chunk_sizes_1_7_and_n(reference, tmp_path):
 
 def test_scenario_depends_only_on_seed_and_index(reference):
     """Scenario i's draws and results do not depend on its neighbours or its lane."""
-    from formation_jax.experiments.studies import MonteCarloSource, check_study, compute, concat_tables, engine_for
-    from formation_jax.experiments.study import draw, parse_study
+    from formation_jax.experiments.runner import MonteCarloSource, check_study, compute, concat_tables, engine_for
+    from formation_jax.experiments.study_spec import draw, parse_study
 
     cfg, ref, _ = reference
     study = parse_study(cfg, n=N)
@@ -181,7 +181,7 @@ def test_two_devices_give_the_same_table(reference, tmp_path):
     code = textwrap.dedent(f"""
         import jax, json
         assert len(jax.local_devices()) == 2
-        from formation_jax.experiments.montecarlo_study import montecarlo
+        from formation_jax.experiments.study_command import montecarlo
         montecarlo({str(path)!r}, {N}, {str(tmp_path / 'out')!r}, worst=0, report=False)
         print(json.load(open({str(tmp_path / 'out' / 'run.json')!r}))["devices"])
     """)
@@ -205,6 +205,8 @@ def test_importing_the_package_does_not_start_the_xla_backend():
             "from formation_jax import cli; cli.build_parser()\n"
             "bad = []\n"
             "for m in pkgutil.walk_packages(formation_jax.__path__, 'formation_jax.'):\n"
+            "    if m.name.endswith('__main__'):\n"
+            "        continue  # running it is the CLI itself\n"
             "    importlib.import_module(m.name)\n"
             "    bad += [m.name] if xb._backends and not bad else []\n"
             "print(bad)\n")
@@ -263,8 +265,8 @@ def test_failed_scenario_is_flagged_and_isolated(reference):
     their reasons, the others bit-identical to a batch without them."""
     import equinox as eqx
 
-    from formation_jax.experiments.montecarlo import combine, failure_reasons, stack_designs
-    from formation_jax.experiments.studies import base_of, engine_for
+    from formation_jax.experiments.batch import combine, failure_reasons, stack_designs
+    from formation_jax.experiments.runner import base_of, engine_for
 
     cfg, _, _ = reference
     base = base_of(cfg)
@@ -294,8 +296,8 @@ def test_failed_scenario_is_flagged_and_isolated(reference):
 def test_invalid_sample_is_flagged_not_solved(reference):
     """A draw the builder rejects (a normal tail making a gain negative) becomes a failed
     row with the builder's sentence."""
-    from formation_jax.experiments.studies import MonteCarloSource, base_of, block_table, build_block
-    from formation_jax.experiments.study import draw, parse_study
+    from formation_jax.experiments.runner import MonteCarloSource, base_of, block_table, build_block
+    from formation_jax.experiments.study_spec import draw, parse_study
 
     cfg = set_path(reference[0], "montecarlo.vary[4]", {"path": "gains.potential.a", "dist": "normal", "mean": 3000.0, "std": 1400.0})
     study = parse_study(cfg, n=400)
@@ -456,7 +458,7 @@ def test_after_fault_metrics_and_the_healthy_twin(tmp_path):
 
 def test_report_names_ties_and_degenerate_columns():
     """No solve: the report's helpers on hand-made columns."""
-    from formation_jax.experiments.montecarlo_report import column_state, tie_note
+    from formation_jax.experiments.study_report import column_state, tie_note
 
     assert column_state([np.nan, np.nan]) == ("empty", pytest.approx(np.nan, nan_ok=True))
     assert column_state([80.55, np.nan, 80.55]) == ("constant", 80.55)

@@ -62,7 +62,7 @@ def case_module(design_name: str):
 def build_scenario(cfg: dict, text: str = "") -> Scenario:
     """Validate a parsed config (dict) and build its Scenario, which keeps a copy of the
     dict and its TOML text (`text`, or the dict written as TOML). A [montecarlo] section
-    (a study over this config, experiments.study) is ignored here."""
+    (a study over this config, experiments.study_spec) is ignored here."""
     sec = Section({k: v for k, v in cfg.items() if k != "montecarlo"}, "")
     name = sec.string("design", choices=tuple(DESIGNS))
     sc = case_module(name).build(sec, text)

@@ -73,7 +73,7 @@ def _link_mask(sec: C.Section, B: np.ndarray) -> np.ndarray:
     return mask
 
 
-def _triple(sec: C.Section, key: str, default=C._MISSING) -> np.ndarray:
+def _triple(sec: C.Section, key: str, default=C.MISSING) -> np.ndarray:
     v = sec.raw(key, default)
     f = sec.field(key)
     if isinstance(v, list):

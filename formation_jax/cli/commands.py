@@ -49,7 +49,7 @@ def cmd_validate(args):
         sc = load_scenario(c, args.set)
         extra = ""
         if "montecarlo" in load_config(c, args.set)[0]:
-            from ..experiments.montecarlo_study import prepare
+            from ..experiments.study_command import prepare
 
             _, study, _ = prepare(c, overrides=args.set)
             extra = f"; [montecarlo]: {len(study.items)} varied values, n = {study.n}"
@@ -217,7 +217,7 @@ def cmd_stiffness(args):
 def cmd_montecarlo(args):
     import numpy as np
 
-    from ..experiments.montecarlo_study import montecarlo
+    from ..experiments.study_command import montecarlo
 
     out = Path(args.out)
     ds = montecarlo(args.config, args.n, out, chunk=args.chunk, seed=args.seed, overrides=args.set,

@@ -11,7 +11,7 @@ RecursiveCheckpointAdjoint: one adjoint sweep whatever the number of parameters)
 "auto" = forward when the parameters have at most FORWARD_MAX_SCALARS scalars.
 
 With n > 0 the metric and its gradient are evaluated over n scenarios whose
-initial states are perturbed (experiments.montecarlo.perturb_initial_states),
+initial states are perturbed (experiments.batch.perturb_initial_states),
 through `map_scenarios` (vmap), and the result carries the distribution of
 every gradient entry across them (mean, std, quantiles); `value` and
 `gradient` are then the batch means (the expected metric and its gradient).
@@ -49,7 +49,7 @@ import numpy as np
 
 from .. import outcomes as O
 from ..config import ConfigError, parse_array
-from ..configpath import format_index, format_path, lookup, set_path
+from ..config.paths import format_index, format_path, lookup, set_path
 from ..parameters import apply, from_free, resolve, to_free
 from ..pipeline import SolveFailed
 from ..simulate import SolverSettings, solve
@@ -214,14 +214,14 @@ def metric_value(pb: Problem):
 
 def map_scenarios(fn, offsets):
     """fn(offset) over a batch of initial-state offsets (leading axis N): one vmapped call.
-    The one place a batch is formed here, so that a batched engine (experiments.montecarlo,
+    The one place a batch is formed here, so that a batched engine (experiments.batch,
     chunks, devices) can take it over."""
     return jax.vmap(fn)(offsets)
 
 
 def initial_offsets(scenario, n, seed, sigma_position=10.0, sigma_heading=0.2):
     """Offsets y0_i - y0 of n scenarios with perturbed positions and headings."""
-    from .montecarlo import perturb_initial_states
+    from .batch import perturb_initial_states
 
     y0 = scenario.y0
     ys = perturb_initial_states(y0, n, jax.random.PRNGKey(seed), sigma_position, sigma_heading)

@@ -30,7 +30,7 @@ EXPLICIT_STABILITY = {"Tsit5": 3.5, "Dopri5": 3.3, "RK4": 2.8, "Euler": 2.0}
 def state_labels(y) -> list[str]:
     """Names of the flattened state components, e.g. 'eta[1,2]' (vessel 1's east position),
     'omega_zeta[2]', 'theta' (1-based indices as in config paths, in the order of ravel_pytree)."""
-    from ..configpath import format_index
+    from ..config.paths import format_index
 
     labels = []
     leaves = jax.tree_util.tree_leaves_with_path(y)

@@ -2,7 +2,7 @@
 the Monte Carlo engine (a study with a grid instead of random draws).
 
     --grid gains.potential.a=1000:6000:6     6 values from 1000 to 6000 (numpy.linspace)
-    --grid 'gains.K_d[1,1]=2e4,5e4,8e4'      the listed values (paths: formation_jax.configpath, 1-based)
+    --grid 'gains.K_d[1,1]=2e4,5e4,8e4'      the listed values (paths: formation_jax.config.paths, 1-based)
 
 The grid is the product of the axes (the last axis varies fastest). Each grid point is
 built through the design's validated builder like a `--set` of the same values, and
@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError, parse_number
-from ..configpath import check_path, format_path, parse_path
+from ..config.paths import check_path, format_path, parse_path
 from ..metrics import table as metric_table
-from .studies import GridSource, build_raw, check_same_run, check_structure, engine_for, run_source, strip_study, to_dataset
-from .studystore import StudyDir
+from .runner import GridSource, build_raw, check_same_run, check_structure, engine_for, run_source, strip_study, to_dataset
+from .study_store import StudyDir
 
 MAX_WIDTH = 256
 
@@ -64,7 +64,7 @@ def parse_axis(spec: str) -> tuple[str, np.ndarray]:
 
 def check_grid(cfg: dict, axes, base_raw) -> list:
     """Each path must hold a number in the config, and the grid's corners must build;
-    returns the corners' designs (the probes of studies.study_constants)."""
+    returns the corners' designs (the probes of runner.study_constants)."""
     seen = set()
     for path, _ in axes:
         if path in seen:
@@ -94,8 +94,8 @@ def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), device
     `montecarlo.compare_healthy`: also each grid point without its faults, NAME_healthy and
     NAME_vs_healthy). With `out`, the folder follows the output rule of
     formation_jax.outputs (`overwrite` discards what is there)."""
-    from .montecarlo_study import identity, load, write_table
-    from .studies import base_of
+    from .study_command import identity, load, write_table
+    from .runner import base_of
     from .distributed import Processes
 
     cfg, text = load(config, overrides)

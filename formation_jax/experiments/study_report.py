@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..configpath import format_path
+from ..config.paths import format_path
 from ..metrics import table as metric_table
 from .statistics import rate, spearman
-from .studystore import atomic_write_text
+from .study_store import atomic_write_text
 
 N_TIME_BINS = 5
 PEAK = "peak_formation_error_after_fault"

@@ -97,7 +97,7 @@ class StudyDir:
             os.kill(os.getpid(), signal.SIGKILL)
 
     def load_table(self, n: int) -> dict:
-        from .studies import concat_tables
+        from .runner import concat_tables
 
         C = self.chunk
         n_chunks = (n + C - 1) // C

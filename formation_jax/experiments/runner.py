@@ -4,7 +4,7 @@ A *source* says what scenario i is: `config_for(i) -> (config dict, {column: val
 (Monte Carlo: the draws of (seed, i) applied to the config; sweep: grid point i).
 Every scenario is built through the design's validated builder, exactly like a
 user's file; the scenarios of a block are stacked (identical pytree structure)
-and solved by `montecarlo.Engine` in one vmapped call. A sample the builder
+and solved by `batch.Engine` in one vmapped call. A sample the builder
 rejects (e.g. a normal tail that makes a gain negative) is not solved: its row
 is flagged with `reason = "invalid_config: <the sentence>"`.
 
@@ -25,8 +25,8 @@ import jax
 import numpy as np
 
 from ..config import ConfigError, Section
-from .montecarlo import Engine, StudySummary, combine, constants_of, failure_reasons, stack_designs
-from .study import Study, apply, draw, item_where, probe_configs, row_values
+from .batch import Engine, StudySummary, combine, constants_of, failure_reasons, stack_designs
+from .study_spec import Study, apply, draw, item_where, probe_configs, row_values
 
 STATUS = ("success", "num_steps", "num_rejected_steps", "result_code", "reason")
 
@@ -146,7 +146,7 @@ class GridSource:
         return [p for p, _ in self.axes]
 
     def config_for(self, i: int):
-        from ..configpath import set_path
+        from ..config.paths import set_path
 
         conf = strip_study(self.cfg)
         idx = np.unravel_index(int(i), self.shape)
@@ -229,9 +229,9 @@ def compute(source, indices, base: Base, engine: Engine, on_block=None, timing=N
 
 
 def study_constants(base: Base):
-    """The design parameters that no probe of the study varies (montecarlo.Constants):
+    """The design parameters that no probe of the study varies (batch.Constants):
     compiled in as constants instead of being batched. The probes sit at the edges of
-    every varied item (study.probe_configs), so they vary every leaf a draw can vary; a
+    every varied item (study_spec.probe_configs), so they vary every leaf a draw can vary; a
     leaf a later block varies all the same becomes a varying one from that block on
     (Engine.solve)."""
     _, arrays = stack_designs([base.raw.design, *base.probes])

@@ -23,7 +23,7 @@ import copy
 import re
 import tomllib
 
-from .config import ConfigError, UnknownPathError
+from .errors import ConfigError, UnknownPathError
 
 _SEGMENT = re.compile(r"([A-Za-z0-9_-]+)((?:\[\s*\d+\s*(?:,\s*\d+\s*)*\])*)")
 EXAMPLE = "gains.potential.a, gains.K_d[1,1] or faults[1].start"
@@ -238,7 +238,7 @@ def check_path(cfg: dict, path, build=None) -> tuple:
         return parts
     probe = set_path(cfg, parts, 0.0)
     if build is None:
-        from .cases import build_scenario as build
+        from ..cases import build_scenario as build
     try:
         build(probe)
     except UnknownPathError as e:

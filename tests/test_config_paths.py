@@ -8,10 +8,10 @@ import pytest
 
 from formation_jax.cases import build_scenario, load_scenario
 from formation_jax.config import ConfigError, load_config
-from formation_jax.configpath import element_path, format_path, get_path, parse_path, set_path
-from formation_jax.experiments.study import apply as apply_draws
-from formation_jax.experiments.study import draw, parse_study
-from formation_jax.experiments.studies import GridSource
+from formation_jax.config.paths import element_path, format_path, get_path, parse_path, set_path
+from formation_jax.experiments.study_spec import apply as apply_draws
+from formation_jax.experiments.study_spec import draw, parse_study
+from formation_jax.experiments.runner import GridSource
 from formation_jax.experiments.sweep import parse_axis, sweep
 from formation_jax.parameters import resolve
 

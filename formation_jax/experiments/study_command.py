@@ -1,5 +1,5 @@
 """`montecarlo(config, n, ...) -> xarray.Dataset`: a study declared by a config's
-[montecarlo] section (experiments.study), run through the batch engine, stored
+[montecarlo] section (experiments.study_spec), run through the batch engine, stored
 chunk by chunk, and written as a table, the K worst runs and a report.
 
     DIR/scenarios.csv, scenarios.nc   one row per scenario (columns: index, the sampled
@@ -7,11 +7,11 @@ chunk by chunk, and written as a table, the K worst runs and a report.
                                       num_steps, num_rejected_steps, result_code, reason)
     DIR/worst/01_scenario000123/      the K worst scenarios re-run singly (pipeline.run):
                                       trajectory.nc, metrics.json, config.toml, figures
-    DIR/report.md, DIR/figures/*.png  the report (experiments.montecarlo_report)
+    DIR/report.md, DIR/figures/*.png  the report (experiments.study_report)
     DIR/run.json                      wall time, scenarios/s, devices, processes (not in report.md,
                                       so that an interrupted and resumed study's outputs equal
                                       an uninterrupted one's)
-    DIR/study.json, DIR/chunks/       identity and finished chunks (experiments.studystore)
+    DIR/study.json, DIR/chunks/       identity and finished chunks (experiments.study_store)
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ import numpy as np
 
 from ..config import ConfigError
 from ..metrics import table as metric_table
-from .studies import MonteCarloSource, check_study, engine_for, run_source, to_dataset
-from .study import Study, parse_study
-from .studystore import StudyDir, atomic_write_bytes, atomic_write_text
+from .runner import MonteCarloSource, check_study, engine_for, run_source, to_dataset
+from .study_spec import Study, parse_study
+from .study_store import StudyDir, atomic_write_bytes, atomic_write_text
 
 REPORT_ONLY = ("n", "chunk", "worst", "worst_metric", "fault_time")
 
@@ -38,7 +38,7 @@ def load(config, overrides=()) -> tuple[dict, str]:
     import copy
 
     from ..config import dump_toml, load_config
-    from ..configpath import apply_overrides
+    from ..config.paths import apply_overrides
 
     if isinstance(config, dict):
         cfg = apply_overrides(copy.deepcopy(config), list(overrides))
@@ -127,7 +127,7 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
         writing.step("scenarios.csv, scenarios.nc")
         worst_dirs = rerun_worst(source, ds, study, out / "worst", on_run=writing.step)
         if report:
-            from .montecarlo_report import write_report
+            from .study_report import write_report
 
             write_report(ds, study, base, out, worst_dirs, config_name=config if not isinstance(config, dict) else None)
             writing.step("report.md, figures")

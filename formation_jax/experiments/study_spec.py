@@ -13,7 +13,7 @@
                                 # NAME_vs_healthy columns; about twice the solve time)
 
     [[montecarlo.vary]]
-    path = "initial.eta"        # any config path (formation_jax.configpath; indices 1-based)
+    path = "initial.eta"        # any config path (formation_jax.config.paths; indices 1-based)
     dist = "normal"             # uniform | loguniform | normal | choice
     mean = 0.0                  # normal: mean, std; uniform/loguniform: low, high;
     std = [5.0, 5.0, 0.1]       #   each a number or an array broadcast to the value's shape
@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import ConfigError, Section, parse_number
-from ..configpath import check_path, element_path, format_path, get_path, has_path, parse_path, set_path
+from ..config.paths import check_path, element_path, format_path, get_path, has_path, parse_path, set_path
 
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
 
