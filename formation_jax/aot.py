@@ -27,6 +27,7 @@ The folder is `$FORMATION_JAX_CACHE/exported` (default
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import tempfile
@@ -85,13 +86,14 @@ def _solve_and_signals(design, y0, ts, settings):
     sig = jax.vmap(design.evaluate)(traj.ts, traj.ys)
     sig.pop("derivative", None)
     obs = jax.vmap(design.observe)(traj.ts, traj.ys)
-    stats = (traj.num_steps, traj.num_accepted_steps, traj.num_rejected_steps, traj.result_code, traj.success)
-    # plain dicts and tuples only: the exported function's output tree must serialize
-    return {"ys": traj.ys, "stats": stats, "signals": sig, "observations": _fields(obs), "outcomes": _fields(outcomes)}
+    # plain dicts and tuples only: the exported function's output tree must serialize (the
+    # trajectory without diffrax's result item, whose code it keeps, and the wall time)
+    trajectory = {k: v for k, v in _fields(traj).items() if k not in ("result", "wall_time")}
+    return {"trajectory": trajectory, "signals": sig, "observations": _fields(obs), "outcomes": _fields(outcomes)}
 
 
 def _fields(module) -> dict:
-    return {f: getattr(module, f) for f in module.__dataclass_fields__}
+    return {f.name: getattr(module, f.name) for f in dataclasses.fields(module)}
 
 
 @dataclass
@@ -151,16 +153,6 @@ def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(
     out = exp.call(*leaves)
     jax.block_until_ready(out)
     wall = time.perf_counter() - start
-    steps, accepted, rejected, code, ok = out["stats"]
-    traj = Trajectory(
-        ts=jax.numpy.asarray(ts),
-        ys=out["ys"],
-        num_steps=steps,
-        num_accepted_steps=accepted,
-        num_rejected_steps=rejected,
-        result_code=code,
-        success=ok,
-        wall_time=wall,
-    )
+    traj = Trajectory(**out["trajectory"], wall_time=wall)
     outcomes = Outcomes(**out["outcomes"])
     return Solved(traj, out["signals"], Observation(**out["observations"]), outcomes, hit)

@@ -37,6 +37,7 @@ The hard variant is the default. docs/faults.md has the models in full.
 
 from __future__ import annotations
 
+import abc
 from typing import ClassVar
 
 import equinox as eqx
@@ -46,15 +47,13 @@ from jaxtyping import Array, Float
 
 from . import linalg3
 from .kinematics import rotate
+from .vessel import Vessel
 
 NEVER = jnp.inf
 
 
-def _scalar(x):
-    return jnp.asarray(x, dtype=float)
-
-
-def _vector(x):
+def _floats(x):
+    """A fault parameter as a float array (scalar or vector)."""
     return jnp.asarray(x, dtype=float)
 
 
@@ -81,9 +80,12 @@ def _jump(t):
 class AbstractFault(eqx.Module):
     """One fault: a mask over vessels (or links), a window [start, end), a variant.
 
-    Subclasses override what they alter: `actuate` (commanded -> applied tau),
-    `links` (channel availability seen by the controller) or `estimator`
-    (estimator update on/off). The defaults pass everything through unchanged.
+    The equinox abstract/final pattern: the window (`window`, `weight`, `jump_times`)
+    is implemented here once, and what a fault alters is abstract, implemented once
+    by each kind: `actuate` (commanded -> applied tau), `binds` (where a limit binds),
+    `links` (channel availability seen by the controller) and `estimator` (estimator
+    update on/off). `AbstractActuation` and `AbstractSensing` pass through what their
+    kinds never alter.
     """
 
     mask: eqx.AbstractVar[Float[Array, " n"]]
@@ -91,7 +93,9 @@ class AbstractFault(eqx.Module):
     end: eqx.AbstractVar[Float[Array, ""]]
     smooth: eqx.AbstractVar[bool]
     sharpness: eqx.AbstractVar[Float[Array, ""]]
-
+    # Whether the fault is a limit (surge or force): `binds` can be non-zero, and its hard
+    # variant makes an outcome metric non-differentiable where it binds (outcomes.py).
+    is_limit: eqx.AbstractClassVar[bool]
 
     def __check_init__(self):
         if jnp.ndim(self.mask) != 1:
@@ -112,26 +116,22 @@ class AbstractFault(eqx.Module):
         """w_i(t) = mask_i * window(t), shape of the mask."""
         return self.mask * self.window(t)
 
+    @abc.abstractmethod
     def actuate(self, t, tau, eta, nu, plant):
         """Applied tau (r, 3) from the tau that reaches this fault."""
-        return tau
 
-    def links(self, t, available):
-        """Channel availability in [0, 1] after this fault."""
-        return available
-
-    # Whether the fault is a limit (surge or force): `binds` can be non-zero, and its hard
-    # variant makes an outcome metric non-differentiable where it binds (outcomes.py).
-    is_limit: ClassVar[bool] = False
-
+    @abc.abstractmethod
     def binds(self, t, tau, eta, nu, plant):
         """(r,) 1 where this fault is a limit that binds on the vessel at (t, tau), else 0
-        (the time-at-limit metric). Only limits bind; the default is 0."""
-        return jnp.zeros(tau.shape[:1])
+        (the time-at-limit metric)."""
 
+    @abc.abstractmethod
+    def links(self, t, available):
+        """Channel availability in [0, 1] after this fault."""
+
+    @abc.abstractmethod
     def estimator(self, t, on):
         """Estimator update weights in [0, 1] per vessel after this fault."""
-        return on
 
     @property
     def jump_times(self):
@@ -145,23 +145,52 @@ class AbstractFault(eqx.Module):
         return jnp.stack([_jump(self.start), _jump(self.end)])
 
 
-class Effectiveness(AbstractFault):
+class AbstractActuation(AbstractFault):
+    """A fault on what reaches the plant (`actuate`, `binds`); the controller's links and
+    estimator pass through."""
+
+    def links(self, t, available):
+        return available
+
+    def estimator(self, t, on):
+        return on
+
+
+class AbstractSensing(AbstractFault):
+    """A fault on what the controller receives (`links`, `estimator`); the applied tau
+    passes through and nothing binds."""
+
+    is_limit: ClassVar[bool] = False
+
+    def actuate(self, t, tau, eta, nu, plant):
+        return tau
+
+    def binds(self, t, tau, eta, nu, plant):
+        return jnp.zeros(tau.shape[:1])
+
+
+class Effectiveness(AbstractActuation):
     """Loss of actuator effectiveness: tau_ij <- (1 - w_i (1 - delta_j)) tau_ij."""
 
-    mask: Float[Array, " r"] = eqx.field(converter=_vector)
-    delta: Float[Array, " 3"] = eqx.field(converter=_vector)
-    start: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.0)
-    end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
+    mask: Float[Array, " r"] = eqx.field(converter=_floats)
+    delta: Float[Array, " 3"] = eqx.field(converter=_floats)
+    start: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=0.0)
+    end: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=NEVER)
     smooth: bool = eqx.field(static=True, kw_only=True, default=False)
-    sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=10.0)
+    sharpness: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=10.0)
 
     def __check_init__(self):
         if jnp.shape(self.delta) != (3,):
             raise ValueError(f"Effectiveness.delta must have shape (3,), got {jnp.shape(self.delta)}")
 
+    is_limit: ClassVar[bool] = False
+
     def actuate(self, t, tau, eta, nu, plant):
         w = self.weight(t)[:, None]
         return (1.0 - w * (1.0 - self.delta)[None, :]) * tau
+
+    def binds(self, t, tau, eta, nu, plant):
+        return jnp.zeros(tau.shape[:1])
 
 
 def blackout(mask, start=0.0, end=NEVER, smooth=False, sharpness=10.0) -> Effectiveness:
@@ -169,7 +198,7 @@ def blackout(mask, start=0.0, end=NEVER, smooth=False, sharpness=10.0) -> Effect
     return Effectiveness(mask=mask, delta=jnp.zeros(3), start=start, end=end, smooth=smooth, sharpness=sharpness)
 
 
-class SurgeLimit(AbstractFault):
+class SurgeLimit(AbstractActuation):
     """Physical surge-speed limit u <= u_max (Sec. 4.2.2.1, "saturation").
 
     With u_dot_cmd the surge acceleration the commanded tau would give (the plant
@@ -196,13 +225,13 @@ class SurgeLimit(AbstractFault):
     above u_max.
     """
 
-    mask: Float[Array, " r"] = eqx.field(converter=_vector)
-    u_max: Float[Array, ""] = eqx.field(converter=_scalar)
-    start: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.0)
-    end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
-    band: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.02)
+    mask: Float[Array, " r"] = eqx.field(converter=_floats)
+    u_max: Float[Array, ""] = eqx.field(converter=_floats)
+    start: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=0.0)
+    end: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=NEVER)
+    band: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=0.02)
     smooth: bool = eqx.field(static=True, kw_only=True, default=False)
-    sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=50.0)
+    sharpness: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=50.0)
 
     is_limit: ClassVar[bool] = True
 
@@ -229,15 +258,15 @@ class SurgeLimit(AbstractFault):
         return on.astype(float)
 
 
-class ForceLimit(AbstractFault):
+class ForceLimit(AbstractActuation):
     """Thruster saturation |tau_ij| <= tau_max_j (smooth: a softplus clip of tau/tau_max)."""
 
-    mask: Float[Array, " r"] = eqx.field(converter=_vector)
-    tau_max: Float[Array, " 3"] = eqx.field(converter=_vector)
-    start: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.0)
-    end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
+    mask: Float[Array, " r"] = eqx.field(converter=_floats)
+    tau_max: Float[Array, " 3"] = eqx.field(converter=_floats)
+    start: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=0.0)
+    end: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=NEVER)
     smooth: bool = eqx.field(static=True, kw_only=True, default=False)
-    sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=20.0)
+    sharpness: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=20.0)
 
     def __check_init__(self):
         if jnp.shape(self.tau_max) != (3,):
@@ -263,31 +292,37 @@ class ForceLimit(AbstractFault):
         return ((self.weight(t) >= 0.5) & over).astype(float)
 
 
-class EstimatorFreeze(AbstractFault):
+class EstimatorFreeze(AbstractSensing):
     """The bias estimator's update law of the masked vessels is off (Design 2, (3.81))."""
 
-    mask: Float[Array, " r"] = eqx.field(converter=_vector)
-    start: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.0)
-    end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
+    mask: Float[Array, " r"] = eqx.field(converter=_floats)
+    start: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=0.0)
+    end: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=NEVER)
     smooth: bool = eqx.field(static=True, kw_only=True, default=False)
-    sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=10.0)
+    sharpness: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=10.0)
+
+    def links(self, t, available):
+        return available
 
     def estimator(self, t, on):
         return on * (1.0 - self.weight(t))
 
 
-class LinkLoss(AbstractFault):
+class LinkLoss(AbstractSensing):
     """Communication channels down: `mask` over the graph's links (Designs 1, 2)
     or over the vessels' links to the frame (Design 3)."""
 
-    mask: Float[Array, " p"] = eqx.field(converter=_vector)
-    start: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=0.0)
-    end: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=NEVER)
+    mask: Float[Array, " p"] = eqx.field(converter=_floats)
+    start: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=0.0)
+    end: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=NEVER)
     smooth: bool = eqx.field(static=True, kw_only=True, default=False)
-    sharpness: Float[Array, ""] = eqx.field(converter=_scalar, kw_only=True, default=10.0)
+    sharpness: Float[Array, ""] = eqx.field(converter=_floats, kw_only=True, default=10.0)
 
     def links(self, t, available):
         return available * (1.0 - self.weight(t))
+
+    def estimator(self, t, on):
+        return on
 
 
 class Sensed(eqx.Module):
@@ -351,7 +386,7 @@ class Plant(eqx.Module):
     applied tau drives. Faults that model physics (the surge limit) ask it for the
     acceleration a tau would give."""
 
-    vessels: object  # Vessel with leading axis r
+    vessels: Vessel  # stacked: leading axis r
     disturbance: Float[Array, " 3"]
 
     def acceleration(self, eta, nu, tau):

@@ -35,6 +35,7 @@ Where they are differentiable: everywhere the closed loop is, except
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import diffrax
 import equinox as eqx
@@ -45,6 +46,7 @@ import optimistix as optx
 from . import closed_loop
 from .metrics.smooth import NAMES, Outcomes, smooth_min_distance, smooth_peak  # noqa: F401 (NAMES: the metric names)
 from .metrics.windows import after_fault_weight
+from .simulate import IMPLICIT_SOLVERS, ROSENBROCK_SOLVERS, Trajectory, all_finite, integrate
 from .vessel import Vessel
 
 def quadratic_errors(design, signals):
@@ -136,7 +138,7 @@ class StatesApart(optx.AbstractRootFinder):
     inner: optx.AbstractRootFinder
     rtol: float
     atol: float
-    norm: object
+    norm: Callable
 
     @staticmethod
     def _x(fn, y):
@@ -194,8 +196,6 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     place of the trajectory; a study's safety metrics, metrics/safety.py).
     window_faults: the fault chain whose window weights the smooth peak (default the
     design's own; a study's healthy twin is weighted by its faulty scenario's window)."""
-    from .simulate import ROSENBROCK_SOLVERS, _diffeqsolve
-
     ts = jnp.asarray(ts, dtype=float)
     Y0 = {"x": y0, "acc": jnp.zeros(3, dtype=ts.dtype)}
     if kink_eps > 0:
@@ -212,9 +212,9 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
         return Y["acc"], quadratic_errors(design, control.signals), Y["x"]
 
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=at_ts), diffrax.SubSaveAt(t1=True, fn=at_end)])
-    sol = _diffeqsolve(design, Y0, ts, settings, None, saveat, progress=progress, adjoint=adjoint,
-                       vector_field=augmented_field(design, kink_eps), norm=state_norm,
-                       wrap_solver=states_apart if decouple or settings.solver in ROSENBROCK_SOLVERS else None)
+    sol = integrate(augmented_field(design, kink_eps), Y0, ts, settings, design.jump_times, saveat, progress=progress,
+                    adjoint=adjoint, norm=state_norm,
+                    wrap_solver=states_apart if decouple or settings.solver in ROSENBROCK_SOLVERS else None)
     if observe:
         # The Observation is evaluated on the saved states after the solve, vmapped over the
         # output times. Evaluated inside it through SaveAt(fn=...) it gives the same values
@@ -228,9 +228,7 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     w = after_fault_weight(design.faults if window_faults is None else window_faults, ts)
     peak = smooth_peak(sync_t, w)
     dmin = smooth_min_distance(dist_t)
-    from .simulate import _all_finite
-
-    ok = (sol.result == diffrax.RESULTS.successful) & _all_finite(acc) & _all_finite(sync_t)
+    ok = (sol.result == diffrax.RESULTS.successful) & all_finite(acc) & all_finite(sync_t)
     hard = jnp.asarray(_hard_limit(design)) & (jnp.max(limit_t) > 0)
     out = Outcomes(
         sync_energy=acc[0],
@@ -251,8 +249,6 @@ def solve_observed(design, y0, ts, settings, window_faults=None):
     """(Outcomes, closed_loop.Observation series at ts, final state, diffrax solution) of
     one solve, on the run path's steps (an implicit solver's accumulators solved apart,
     as `trajectory_and_outcomes`): what a study keeps of a scenario. Pure (vmap it)."""
-    from .simulate import IMPLICIT_SOLVERS
-
     out, obs, sol = _solve(design, y0, ts, settings, None, False, observe=True, window_faults=window_faults,
                            decouple=settings.solver in IMPLICIT_SOLVERS)
     final = jax.tree_util.tree_map(lambda x: x[-1], sol.ys[1][2])
@@ -281,22 +277,9 @@ def simulate_outcomes(design, y0, ts, settings, progress: bool = False):
 def trajectory_and_outcomes(design, y0, ts, settings, progress=False):
     """(simulate.Trajectory, Outcomes) of one solve. Pure; `simulate_outcomes` jits it and
     `aot` exports it."""
-    from .simulate import IMPLICIT_SOLVERS, Trajectory, _all_finite
-
     implicit = settings.solver in IMPLICIT_SOLVERS  # Rosenbrock solvers: always apart (`_solve`)
     out, xs, sol = _solve(design, y0, ts, settings, None, True, progress, decouple=implicit)
-    ts = jnp.asarray(ts, dtype=float)
-    traj = Trajectory(
-        ts=ts,
-        ys=xs,
-        num_steps=sol.stats["num_steps"],
-        num_accepted_steps=sol.stats["num_accepted_steps"],
-        num_rejected_steps=sol.stats["num_rejected_steps"],
-        result_code=jnp.asarray(sol.result._value),
-        success=(sol.result == diffrax.RESULTS.successful) & _all_finite(xs),
-        result=sol.result,
-    )
-    return traj, out
+    return Trajectory.from_solution(sol, ts, xs), out
 
 
 _simulate_jit = eqx.filter_jit(trajectory_and_outcomes)

@@ -63,10 +63,10 @@ class Path(eqx.Module):
 class Ellipse(Path):
     """x_d = x0 + R1 cos(k theta), y_d = y0 - R2 sin(k theta) (Sec. 3.2.6)."""
 
-    R1: float
-    R2: float
-    k: float
-    center: tuple = (0.0, 0.0)
+    R1: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    R2: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    k: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    center: jnp.ndarray = eqx.field(converter=jnp.asarray, default=(0.0, 0.0))  # (x0, y0)
 
     def position(self, theta):
         c, s = cos_sin(self.k * theta)  # once per evaluation (kinematics.cos_sin)
@@ -84,9 +84,9 @@ def Circle(R: float, k: float, center=(0.0, 0.0)) -> Ellipse:
 class SineWave(Path):
     """x_d = x0 + amplitude sin(2 pi theta / wavelength), y_d = y0 + theta (Sec. 3.4.6)."""
 
-    amplitude: float
-    wavelength: float
-    offset: tuple = (0.0, 0.0)
+    amplitude: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    wavelength: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    offset: jnp.ndarray = eqx.field(converter=jnp.asarray, default=(0.0, 0.0))  # (x0, y0)
 
     def position(self, theta):
         return jnp.stack(
@@ -103,8 +103,8 @@ class SineWave(Path):
 class StraightLine(Path):
     """p(theta) = start + theta * direction / |direction| (unit speed in theta)."""
 
-    start: tuple
-    direction: tuple
+    start: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (2,)
+    direction: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (2,)
 
     def position(self, theta):
         d = jnp.asarray(self.direction, dtype=float)

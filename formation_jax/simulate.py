@@ -10,7 +10,7 @@ bad scenario in a batch does not take the others down.
 from __future__ import annotations
 
 import time as _time
-from typing import Any
+from typing import TYPE_CHECKING
 
 import diffrax
 import equinox as eqx
@@ -18,6 +18,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+
+if TYPE_CHECKING:
+    from .closed_loop import Observation
+    from .metrics import Outcomes, SafetySummary
 
 EXPLICIT_SOLVERS = ("Tsit5", "Dopri5", "Dopri8", "Heun", "Bosh3")
 IMPLICIT_SOLVERS = ("Kvaerno3", "Kvaerno4", "Kvaerno5")
@@ -84,64 +88,106 @@ class SolverSettings(eqx.Module):
         return diffrax.ClipStepSizeController(pid, jump_ts=jump_ts)
 
 
+# diffrax's outcomes of a solve by their public names (diffrax.RESULTS.<name>), numbered
+# as diffrax numbers them; `result_code` is a solve's index here (len(RESULT_NAMES): another).
+RESULT_NAMES = ("successful", "max_steps_reached", "singular", "breakdown", "stagnation", "conlim",
+                "nonfinite_input", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite",
+                "dt_min_reached", "event_occurred", "max_steps_rejected", "internal_error")
+_RESULT_ITEMS = (diffrax.RESULTS.successful, diffrax.RESULTS.max_steps_reached, diffrax.RESULTS.singular,
+                 diffrax.RESULTS.breakdown, diffrax.RESULTS.stagnation, diffrax.RESULTS.conlim,
+                 diffrax.RESULTS.nonfinite_input, diffrax.RESULTS.nonlinear_max_steps_reached,
+                 diffrax.RESULTS.nonlinear_divergence, diffrax.RESULTS.nonfinite, diffrax.RESULTS.dt_min_reached,
+                 diffrax.RESULTS.event_occurred, diffrax.RESULTS.max_steps_rejected, diffrax.RESULTS.internal_error)
+
+
+def result_code(result) -> jnp.ndarray:
+    """The integer code of a diffrax RESULTS (the index of its name in RESULT_NAMES), by
+    comparisons with the public items only; traced and vmapped results pass through."""
+    return jnp.select([result == item for item in _RESULT_ITEMS], list(range(len(_RESULT_ITEMS))),
+                      len(_RESULT_ITEMS))
+
+
+def all_finite(tree) -> jnp.ndarray:
+    """True if every leaf of `tree` is finite everywhere."""
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(tree)]))
+
+
 class Trajectory(eqx.Module):
     """Saved states at `ts` (pytree with leading time axis) and solver statistics.
 
-    `result` is diffrax's RESULTS of the solve (`result_code` its integer value);
+    `result` is diffrax's RESULTS of the solve (`result_code` its integer code, RESULT_NAMES));
     `success` is result == successful and every saved state finite."""
 
     ts: jnp.ndarray
-    ys: Any
+    ys: dict
     num_steps: jnp.ndarray
     num_accepted_steps: jnp.ndarray
     num_rejected_steps: jnp.ndarray
     result_code: jnp.ndarray
     success: jnp.ndarray
-    result: Any = None
-    wall_time: Any = float("nan")
+    result: diffrax.RESULTS | None = None
+    wall_time: float | jnp.ndarray = float("nan")
+
+    @classmethod
+    def from_solution(cls, sol: diffrax.Solution, ts, ys=None) -> "Trajectory":
+        """The Trajectory of a diffrax solution: `ys` the states saved at `ts` (default
+        `sol.ys`; a solve that saves more than the states passes its states here)."""
+        ys = sol.ys if ys is None else ys
+        return cls(
+            ts=jnp.asarray(ts, dtype=float),
+            ys=ys,
+            num_steps=sol.stats["num_steps"],
+            num_accepted_steps=sol.stats["num_accepted_steps"],
+            num_rejected_steps=sol.stats["num_rejected_steps"],
+            result_code=result_code(sol.result),
+            success=(sol.result == diffrax.RESULTS.successful) & all_finite(ys),
+            result=sol.result,
+        )
 
 
 class RunSummary(eqx.Module):
     """What a batch keeps of one scenario: solver status, final state, its metrics."""
 
     success: jnp.ndarray
-    result: Any  # diffrax RESULTS
+    result: diffrax.RESULTS
     result_code: jnp.ndarray
     num_steps: jnp.ndarray
     num_rejected_steps: jnp.ndarray
-    final_state: Any
-    summary: Any  # metrics.SafetySummary
-    outcomes: Any = None  # metrics.Outcomes
+    final_state: dict
+    summary: SafetySummary
+    outcomes: Outcomes
 
 
-def _diffeqsolve(design, y0, ts, settings, t0, saveat, progress=False, adjoint=None, vector_field=None, norm=None,
-                 wrap_solver=None):
-    """One diffeqsolve of the closed loop; `vector_field` and `norm` (of the step-size
-    controller's scaled error) replace the design's own for an augmented state
-    (outcomes.py: accumulators appended to the state, left out of the error norm);
-    `wrap_solver(solver)` adapts the solver to it (outcomes.states_apart)."""
+def integrate(vector_field, y0, ts, settings: SolverSettings, jump_ts, saveat: diffrax.SaveAt, *, t0=None,
+              args=None, norm=None, wrap_solver=None, progress: bool = False, adjoint=None) -> diffrax.Solution:
+    """The one diffeqsolve of the package: `vector_field(t, y, args)` from y0 at t0
+    (default ts[0]) to ts[-1] with the solver, step-size controller and limits of
+    `settings`, steps clipped at `jump_ts`, saving what `saveat` asks. Never raises on a
+    failed solve (throw=False; the result says why). `norm`: of the step-size controller's
+    scaled error (default the RMS norm over the whole state; an augmented state leaves its
+    accumulators out, outcomes.py; a shared-step batch takes the max over its scenarios,
+    `solve_many`); `wrap_solver(solver)` adapts the solver to such a state
+    (outcomes.states_apart); `adjoint` default RecursiveCheckpointAdjoint (reverse mode)."""
     ts = jnp.asarray(ts, dtype=float)
     t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
     dt0 = settings.fixed_step if settings.fixed_step is not None else settings.dt0
+    solver = settings.make_solver()
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
     return diffrax.diffeqsolve(
-        diffrax.ODETerm(design.vector_field if vector_field is None else vector_field),
-        settings.make_solver() if wrap_solver is None else wrap_solver(settings.make_solver()),
+        diffrax.ODETerm(vector_field),
+        solver if wrap_solver is None else wrap_solver(solver),
         t0,
         ts[-1],
         dt0,
         y0,
+        args=args,
         saveat=saveat,
-        stepsize_controller=settings.make_controller(design.jump_times, norm),
+        stepsize_controller=settings.make_controller(jump_ts, norm),
         max_steps=settings.max_steps,
         throw=False,
         progress_meter=meter,
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
     )
-
-
-def _all_finite(tree):
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(tree)]))
 
 
 def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, progress: bool = False,
@@ -151,18 +197,9 @@ def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, 
     `adjoint`: diffrax adjoint for differentiation (default RecursiveCheckpointAdjoint,
     reverse mode; pass diffrax.ForwardMode() for jax.jacfwd / jvp)."""
     ts = jnp.asarray(ts, dtype=float)
-    sol = _diffeqsolve(design, y0, ts, settings, t0, diffrax.SaveAt(ts=ts), progress, adjoint)
-    ok = (sol.result == diffrax.RESULTS.successful) & _all_finite(sol.ys)
-    return Trajectory(
-        ts=ts,
-        ys=sol.ys,
-        num_steps=sol.stats["num_steps"],
-        num_accepted_steps=sol.stats["num_accepted_steps"],
-        num_rejected_steps=sol.stats["num_rejected_steps"],
-        result_code=jnp.asarray(sol.result._value),
-        success=ok,
-        result=sol.result,
-    )
+    sol = integrate(design.vector_field, y0, ts, settings, design.jump_times, diffrax.SaveAt(ts=ts), t0=t0,
+                    progress=progress, adjoint=adjoint)
+    return Trajectory.from_solution(sol, ts)
 
 
 def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), safety_distance=10.0,
@@ -182,11 +219,11 @@ def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), s
     if healthy_of is not None and window is None:
         window = fault_window(healthy_of.faults)
     outcomes, obs, final, sol = solve_observed(design, y0, ts, settings, window_faults=window_faults)
-    ok = outcomes.success & _all_finite(final) & _all_finite(obs.min_distance)
+    ok = outcomes.success & all_finite(final) & all_finite(obs.min_distance)
     return RunSummary(
         success=ok,
         result=sol.result,
-        result_code=jnp.asarray(sol.result._value),
+        result_code=result_code(sol.result),
         num_steps=sol.stats["num_steps"],
         num_rejected_steps=sol.stats["num_rejected_steps"],
         final_state=final,
@@ -239,7 +276,7 @@ def reason_for(success, result_code) -> str:
     code = int(np.asarray(result_code))
     if bool(np.asarray(success)):
         return ""
-    if code == int(diffrax.RESULTS.max_steps_reached._value):
+    if code == RESULT_NAMES.index("max_steps_reached"):
         return "the solver reached max_steps before the end time; raise simulation.max_steps or loosen the tolerances"
     if code != 0:
         return f"the solver stopped early (diffrax result code {code}); try tighter tolerances or an implicit solver"
@@ -258,9 +295,9 @@ class BatchSolution(eqx.Module):
     """
 
     ts: jnp.ndarray
-    ys: Any
-    final_state: Any
-    observations: Any
+    ys: dict | None
+    final_state: dict
+    observations: Observation | None
     success: jnp.ndarray
     result_code: jnp.ndarray
     num_steps: jnp.ndarray
@@ -306,7 +343,6 @@ def solve_many(design_of, params, y0s, ts, settings: SolverSettings = SolverSett
     observe: also keep design.observe at ts (closed_loop.Observation per scenario).
     """
     ts = jnp.asarray(ts, dtype=float)
-    t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
     P = _scenario_last(params)
     Y0 = _scenario_last(y0s)
 
@@ -314,7 +350,6 @@ def solve_many(design_of, params, y0s, ts, settings: SolverSettings = SolverSett
         return jax.vmap(lambda p, y, t: fn(design_of(p), t, y), in_axes=(-1, -1, None), out_axes=-1)
 
     field = per_scenario(lambda d, t, y: d.vector_field(t, y))
-    term = diffrax.ODETerm(lambda t, y, args: field(args, y, t))
     subs = [diffrax.SubSaveAt(t1=True)]
     if save == "ts":
         subs.append(diffrax.SubSaveAt(ts=ts))
@@ -325,18 +360,8 @@ def solve_many(design_of, params, y0s, ts, settings: SolverSettings = SolverSett
         subs.append(diffrax.SubSaveAt(ts=ts, fn=lambda t, y, args: obs_fn(args, y, t)))
     jumps = jax.vmap(lambda p: design_of(p).jump_times, in_axes=-1, out_axes=-1)(P)
     jumps = jnp.sort(jnp.reshape(jumps, (-1,)))
-    if settings.fixed_step is not None:
-        controller = diffrax.ConstantStepSize()
-    else:
-        pid = diffrax.PIDController(rtol=settings.rtol, atol=settings.atol, pcoeff=settings.pcoeff,
-                                    icoeff=settings.icoeff, dtmax=settings.dtmax, norm=_batch_norm)
-        controller = pid if jumps.shape[0] == 0 else diffrax.ClipStepSizeController(pid, jump_ts=jumps)
-    sol = diffrax.diffeqsolve(
-        term, settings.make_solver(), t0, ts[-1],
-        settings.fixed_step if settings.fixed_step is not None else settings.dt0,
-        Y0, args=P, saveat=diffrax.SaveAt(subs=subs), stepsize_controller=controller,
-        max_steps=settings.max_steps, throw=False,
-    )
+    sol = integrate(lambda t, y, args: field(args, y, t), Y0, ts, settings, jumps, diffrax.SaveAt(subs=subs),
+                    t0=t0, args=P, norm=_batch_norm)
     final = _scenario_first(jax.tree_util.tree_map(lambda x: x[0], sol.ys[0]))
     k = 1
     ys = obs = None
@@ -351,6 +376,6 @@ def solve_many(design_of, params, y0s, ts, settings: SolverSettings = SolverSett
     n = finite.shape[0]
     return BatchSolution(
         ts=ts, ys=ys, final_state=final, observations=obs, success=ok,
-        result_code=jnp.full((n,), sol.result._value), num_steps=jnp.full((n,), sol.stats["num_steps"]),
+        result_code=jnp.full((n,), result_code(sol.result)), num_steps=jnp.full((n,), sol.stats["num_steps"]),
         num_rejected_steps=jnp.full((n,), sol.stats["num_rejected_steps"]),
     )

@@ -9,6 +9,7 @@ the gradient update of theta (3.22) is normalized likewise.
 from __future__ import annotations
 
 import equinox as eqx
+import jax.numpy as jnp
 
 from .paths import Path
 from .schedules import Schedule
@@ -17,7 +18,7 @@ from .schedules import Schedule
 class SpeedAssignment(eqx.Module):
     path: Path
     U_d: Schedule
-    mu_gain: float = 1.0
+    mu_gain: jnp.ndarray = eqx.field(converter=jnp.asarray, default=1.0)
 
     def v_s(self, theta, t):
         return self.U_d(t) / self.path.speed_norm(theta)

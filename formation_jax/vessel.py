@@ -24,11 +24,11 @@ from .kinematics import rotate
 class Vessel(eqx.Module):
     """Model matrices of one fully actuated surface vessel (all 3x3)."""
 
-    M: jnp.ndarray
-    D_L: jnp.ndarray
-    D_u: jnp.ndarray
-    D_v: jnp.ndarray
-    D_r: jnp.ndarray
+    M: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    D_L: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    D_u: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    D_v: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    D_r: jnp.ndarray = eqx.field(converter=jnp.asarray)
     abs_eps: float = eqx.field(static=True, default=0.0)  # smooth |x| of (B.3) when > 0
 
     def speed_magnitudes(self, nu):

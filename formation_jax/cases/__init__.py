@@ -66,20 +66,9 @@ def build_scenario(cfg: dict, text: str = "") -> Scenario:
     sec = Section({k: v for k, v in cfg.items() if k != "montecarlo"}, "")
     name = sec.string("design", choices=tuple(DESIGNS))
     sc = case_module(name).build(sec, text)
-    sc.design = as_arrays(sc.design)
     sc.config = copy.deepcopy(cfg)
     sc.config_text = text or dump_toml(cfg)  # after validation: a valid config is always TOML
     return sc
-
-
-def as_arrays(tree):
-    """Every numeric leaf as a JAX array. equinox's filter_jit treats Python floats as
-    static (compiled in); as arrays, scenarios that differ only in numbers share one
-    compilation, and every gain can be traced, batched and differentiated."""
-    import jax
-    import jax.numpy as jnp
-
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x) if isinstance(x, (int, float, np.ndarray)) and not isinstance(x, bool) else x, tree)
 
 
 def load_scenario(path, overrides=()) -> Scenario:

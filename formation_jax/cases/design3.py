@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import config as C
+from ..activation import Exponential
 from ..designs.los_maneuvering import LosManeuvering
 from ..vessel import stack
 from . import Scenario
@@ -64,7 +65,7 @@ NOTES = {
 # ------------------------------------------------------------------- build
 def _decreasing_to_zero(act, field):
     """sigma_1 and sigma_3 must satisfy (3.148a)-(3.148b): sigma(0) = 1 and sigma -> 0."""
-    if not hasattr(act, "floor") or float(act.floor) != 0.0:
+    if not isinstance(act, Exponential) or float(act.floor) != 0.0:
         raise C.ConfigError(
             f"{field} must tend to 0 for large errors (3.148b); use {{kind = \"exp\", rate = ...}} with floor = 0"
         )

@@ -50,7 +50,7 @@ acts on the guidance system (the virtual vessels exchange z_k over the links).
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -58,7 +58,7 @@ import jax.numpy as jnp
 
 from .. import checks
 from ..closed_loop import Control
-from ..faults import NoFaults
+from ..faults import Faults, NoFaults
 from .. import linalg3
 from ..kinematics import angle_error, rotate, with_heading
 from ..vessel import Vessel
@@ -77,12 +77,12 @@ class ClosedLoopGuidance(Design):
 
     guidance: GroupAgreement
     vessels: Vessel  # real vessels, stacked (leading axis r)
-    K_d: jnp.ndarray  # (r, 3, 3) K_di = K_di^T > 0                         (3.80)
-    K_p: jnp.ndarray  # (r, 3, 3) K_pi = diag(k_p, k_p, k_psi)               (3.76)
-    Lambda: jnp.ndarray  # (r, 3, 3) K_pi Lambda_i > 0                       (3.77)
-    Gamma: jnp.ndarray  # (r, 3, 3) Gamma_i = Gamma_i^T > 0                   (3.81)
-    disturbance: jnp.ndarray = eqx.field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b (2.9), Earth frame
-    faults: Any = eqx.field(kw_only=True, default_factory=NoFaults)
+    K_d: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) K_di = K_di^T > 0           (3.80)
+    K_p: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) K_pi = diag(k_p, k_p, k_psi) (3.76)
+    Lambda: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) K_pi Lambda_i > 0         (3.77)
+    Gamma: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) Gamma_i = Gamma_i^T > 0     (3.81)
+    disturbance: jnp.ndarray = eqx.field(kw_only=True, converter=jnp.asarray, default_factory=lambda: jnp.zeros(3))  # b (2.9), Earth frame
+    faults: Faults = eqx.field(kw_only=True, default_factory=NoFaults)
 
     def __check_init__(self):
         r = self.guidance.r
@@ -96,7 +96,7 @@ class ClosedLoopGuidance(Design):
     name: ClassVar[str] = "design2"
     # Sec. 3.3.8 measured (benchmarks/RESULTS.md): Tsit5 is cheaper than Kvaerno5 at rtol = atol = 1e-8.
     default_solver: ClassVar[str] = "Tsit5"
-    error_signals: ClassVar[tuple] = ("z", "q", "s1", "b_tilde")  # summarized by Monte Carlo runs
+    error_signals: ClassVar[tuple[str, ...]] = ("z", "q", "s1", "b_tilde")  # summarized by Monte Carlo runs
 
     # ---------------------------------------------------------------- helpers
     @property

@@ -5,13 +5,13 @@ vessel's own acceleration without an algebraic loop ((3.59)-(3.61))."""
 from __future__ import annotations
 
 import abc
-from typing import Any
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from .. import closed_loop, linalg3
+from ..faults import Faults
+from ..vessel import Vessel
 
 
 class Design(eqx.Module):
@@ -21,9 +21,11 @@ class Design(eqx.Module):
     fault chain); `closed_loop` assembles controller, faults and plant once for all
     designs, so `evaluate`, `vector_field` and `jump_times` live here."""
 
-    vessels: eqx.AbstractVar[Any]
-    disturbance: eqx.AbstractVar[Any]
-    faults: eqx.AbstractVar[Any]
+    vessels: eqx.AbstractVar[Vessel]
+    disturbance: eqx.AbstractVar[jnp.ndarray]
+    faults: eqx.AbstractVar[Faults]
+    # The signals of `evaluate` a batch summarizes by their inf-norms (experiments/batch.py).
+    error_signals: eqx.AbstractClassVar[tuple[str, ...]]
 
     @abc.abstractmethod
     def control(self, t, y, sensed):

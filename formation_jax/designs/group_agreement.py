@@ -32,7 +32,7 @@ arguments so that Design 2 can run them on its virtual vessels.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -41,9 +41,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import checks, graph
-from ..activation import Exponential, One, QuadraticPotential
+from ..activation import Exponential, One, QuadraticPotential, QuarticPotential
 from ..closed_loop import Control
-from ..faults import NoFaults
+from ..faults import Faults, NoFaults
 from .. import linalg3
 from ..kinematics import angle_error, rotate, rotation, with_heading
 from ..paths import Path
@@ -58,21 +58,21 @@ class GroupAgreement(Design):
     except `leader` (0-based index of the acting leader j*)."""
 
     vessels: Vessel  # stacked, leading axis r
-    B: jnp.ndarray  # (r, p) incidence matrix (2.10)
+    B: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, p) incidence matrix (2.10)
     path: Path
     formation: Schedule  # l_i(t), shape (r, 3)
     speed: SpeedAssignment  # v_s(theta, t), mu(theta)
-    K_d: jnp.ndarray  # (r, 3, 3)
-    A: jnp.ndarray  # (3, 3) Hurwitz
-    P: jnp.ndarray  # (3, 3), P A + A^T P = -Q < 0
-    L1: jnp.ndarray  # (3p, 3p)
-    L2: jnp.ndarray  # (3, 3)
-    potential: Any = QuadraticPotential(3000.0, 6e5)
-    sigma1: Any = Exponential(2.5)
-    sigma2: Any = Exponential(2.5)
-    beta: Any = One()
-    disturbance: jnp.ndarray = eqx.field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
-    faults: Any = eqx.field(kw_only=True, default_factory=NoFaults)
+    K_d: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3)
+    A: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3, 3) Hurwitz
+    P: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3, 3), P A + A^T P = -Q < 0
+    L1: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3p, 3p)
+    L2: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3, 3)
+    potential: QuadraticPotential | QuarticPotential = QuadraticPotential(3000.0, 6e5)
+    sigma1: Exponential | One = Exponential(2.5)
+    sigma2: Exponential | One = Exponential(2.5)
+    beta: Exponential | One = One()
+    disturbance: jnp.ndarray = eqx.field(kw_only=True, converter=jnp.asarray, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
+    faults: Faults = eqx.field(kw_only=True, default_factory=NoFaults)
     leader: int = eqx.field(static=True, default=0)
     # Frame of the damping gain: "body" (thesis (3.9): -K_d zeta_i) or "earth" (the
     # conference paper of Appendix D, its (19): -R(psi_i)^T K_d (x0_i_dot - v_d)).
@@ -106,7 +106,7 @@ class GroupAgreement(Design):
 
     name: ClassVar[str] = "design1"
     default_solver: ClassVar[str] = "Tsit5"
-    error_signals: ClassVar[tuple] = ("z", "q")  # summarized by Monte Carlo runs
+    error_signals: ClassVar[tuple[str, ...]] = ("z", "q")  # summarized by Monte Carlo runs
 
     # ------------------------------------------------------------------ signals
     @property

@@ -56,17 +56,17 @@ delta needs psi_ci_ddot. (As the thesis notes, Theorem 3 no longer applies.)
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..activation import Exponential
+from ..activation import Exponential, One
 from .. import checks
 from ..closed_loop import Control
-from ..faults import NoFaults
+from ..faults import Faults, NoFaults
 from ..kinematics import angle_error, rotation, rotation2
 from ..paths import Path
 from ..schedules import Schedule
@@ -116,22 +116,22 @@ class LosManeuvering(Design):
     path: Path
     formation: Schedule  # l_i(t), shape (r, 3)
     U_d: Schedule  # desired surge speed of F, scalar
-    A1: jnp.ndarray  # (r, 3, 3) Hurwitz
-    P1: jnp.ndarray  # (r, 3, 3), P A + A^T P = -Q < 0
-    K_d: jnp.ndarray  # (r, 3, 3) SPD
-    A_zeta: jnp.ndarray  # (3, 3) SPD
-    L: jnp.ndarray  # (3r, 3r) symmetric PSD
-    mu_theta: Any = 1e-2
-    mu_zeta: Any = 2.1021e-5
-    rho: Any = 1e-4
-    k_zeta3: Any = 0.015
-    Delta: Any = 50.0
-    sigma1: Any = Exponential(0.2)
-    sigma2: Any = Exponential(0.2)
-    sigma3: Any = Exponential(0.2)
-    omega_l: Any = 100.0
-    disturbance: jnp.ndarray = eqx.field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
-    faults: Any = eqx.field(kw_only=True, default_factory=NoFaults)
+    A1: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) Hurwitz
+    P1: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3), P A + A^T P = -Q < 0
+    K_d: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) SPD
+    A_zeta: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3, 3) SPD
+    L: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3r, 3r) symmetric PSD
+    mu_theta: jnp.ndarray = eqx.field(converter=jnp.asarray, default=1e-2)
+    mu_zeta: jnp.ndarray = eqx.field(converter=jnp.asarray, default=2.1021e-5)
+    rho: jnp.ndarray = eqx.field(converter=jnp.asarray, default=1e-4)
+    k_zeta3: jnp.ndarray = eqx.field(converter=jnp.asarray, default=0.015)
+    Delta: jnp.ndarray = eqx.field(converter=jnp.asarray, default=50.0)
+    sigma1: Exponential = Exponential(0.2)
+    sigma2: Exponential | One = Exponential(0.2)
+    sigma3: Exponential = Exponential(0.2)
+    omega_l: jnp.ndarray = eqx.field(converter=jnp.asarray, default=100.0)
+    disturbance: jnp.ndarray = eqx.field(kw_only=True, converter=jnp.asarray, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
+    faults: Faults = eqx.field(kw_only=True, default_factory=NoFaults)
     relative_heading: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
@@ -148,7 +148,7 @@ class LosManeuvering(Design):
 
     name: ClassVar[str] = "design3"
     default_solver: ClassVar[str] = "Kvaerno5"
-    error_signals: ClassVar[tuple] = ("z1", "zeta3_tilde", "cross_track", "along_track")  # Monte Carlo summaries
+    error_signals: ClassVar[tuple[str, ...]] = ("z1", "zeta3_tilde", "cross_track", "along_track")  # Monte Carlo summaries
 
     @property
     def r(self):

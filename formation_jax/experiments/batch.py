@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..simulate import IMPLICIT_SOLVERS, SolverSettings, solve
+from ..simulate import IMPLICIT_SOLVERS, RESULT_NAMES, SolverSettings, solve
 
 
 # ------------------------------------------------------------------ summaries
@@ -60,7 +60,7 @@ def default_summary(design, traj) -> dict:
     signals (ClassVar `error_signals`), and the minimum inter-vessel distance."""
     sig = jax.vmap(design.evaluate)(traj.ts, traj.ys)
     out = {"min_distance": inter_vessel_distance_min(traj.ys["eta"])}
-    for name in getattr(design, "error_signals", ()):
+    for name in design.error_signals:
         x = jnp.abs(sig[name]).reshape(sig[name].shape[0], -1)
         n = jnp.max(x, axis=1)
         out[f"{name}_inf_final"] = n[-1]
@@ -125,9 +125,6 @@ class TrajectorySummary(eqx.Module):
 
 
 # ------------------------------------------------------------------- reasons
-_REASONS = {int(v._value): k for k, v in diffrax.RESULTS._name_to_item.items()}
-
-
 def failure_reasons(success, result_code) -> list[str]:
     """One short reason per scenario ('' where it succeeded)."""
     out = []
@@ -137,7 +134,7 @@ def failure_reasons(success, result_code) -> list[str]:
         elif int(code) == 0:
             out.append("nonfinite_state")
         else:
-            out.append(_REASONS.get(int(code), f"diffrax_result_{int(code)}"))
+            out.append(RESULT_NAMES[int(code)] if int(code) < len(RESULT_NAMES) else f"diffrax_result_{int(code)}")
     return out
 
 
