@@ -10,6 +10,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .fields import array_field
+
 
 class Exponential(eqx.Module):
     """sigma(s) = floor + (1 - floor) exp(-rate s).
@@ -19,8 +21,8 @@ class Exponential(eqx.Module):
     Design 3 needs (3.148c).
     """
 
-    rate: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    floor: jnp.ndarray = eqx.field(converter=jnp.asarray, default=0.0)
+    rate: jnp.ndarray = array_field()
+    floor: jnp.ndarray = array_field(default=0.0)
 
     def __call__(self, s):
         return self.floor + (1.0 - self.floor) * jnp.exp(-self.rate * s)
@@ -36,8 +38,8 @@ class One(eqx.Module):
 class QuadraticPotential(eqx.Module):
     """P_k(z) = 1/2 (a z1^2 + a z2^2 + b z3^2) (3.62)."""
 
-    a: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    b: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    a: jnp.ndarray = array_field()
+    b: jnp.ndarray = array_field()
 
     def __call__(self, z):
         z = jnp.moveaxis(z, -1, 0)
@@ -51,10 +53,10 @@ class QuadraticPotential(eqx.Module):
 class QuarticPotential(eqx.Module):
     """P_k(z) = 1/2 (a z1^2 + a z2^2 + b z3^2 + a* z1^4 + a* z2^4 + b* z3^4) (3.63)."""
 
-    a: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    b: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    a4: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    b4: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    a: jnp.ndarray = array_field()
+    b: jnp.ndarray = array_field()
+    a4: jnp.ndarray = array_field()
+    b4: jnp.ndarray = array_field()
 
     def __call__(self, z):
         z = jnp.moveaxis(z, -1, 0)

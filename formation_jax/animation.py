@@ -99,8 +99,7 @@ def frames_of(ds, scenario) -> RunFrames:
     else:
         frame, label = np.concatenate([eta[:, :, :2].mean(axis=1), eta[:, :1, 2]], axis=1), "centroid"
     p_d = ds.p_d.values if "p_d" in ds else (ds.path_point.values if "path_point" in ds else None)
-    path = getattr(scenario.design, "path", None)
-    path_xy = P.path_xy(path, ds.theta.values) if (path is not None and "theta" in ds) else None
+    path_xy = P.path_xy(scenario.design.reference_path(), ds.theta.values) if "theta" in ds else None
     failed, names = failed_vessels(scenario.design.faults, ds.time.values, r, vessel_links=scenario.design_name == "design3")
     return RunFrames(
         case=str(ds.attrs.get("case", scenario.case)),

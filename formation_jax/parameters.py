@@ -27,6 +27,7 @@ The gradient of a metric with respect to a path has the shape of the config fiel
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
@@ -296,6 +297,12 @@ REGISTRY = {name: _registry_entries(name) for name in ("design1", "design2", "de
 FAULT_FIELDS = {"start": _ID, "end": _ID, "u_max": _POS, "band": _POS, "tau_max": _POS, "delta": _ID, "sharpness": _POS}
 
 
+def fault_parameters(fault) -> list[str]:
+    """The differentiable parameters (FAULT_FIELDS) that this fault's kind declares."""
+    fields = {f.name for f in dataclasses.fields(fault)}
+    return [f for f in FAULT_FIELDS if f in fields]
+
+
 def known_paths(design_name, n_faults=0):
     paths = sorted(REGISTRY[design_name])
     for k in range(n_faults):
@@ -361,10 +368,10 @@ def _resolve_field(scenario, key: tuple) -> Parameter:
     n_faults = len(d.faults.items)
     if len(key) == 3 and key[0] == "faults" and isinstance(key[1], int):
         k, field = key[1], key[2]
-        if k >= n_faults or field not in FAULT_FIELDS or not hasattr(d.faults.items[k], field):
+        if k >= n_faults or field not in fault_parameters(d.faults.items[k]):
             raise ConfigError(
                 f"--wrt {path!r} is not a parameter of this scenario; it has {n_faults} fault(s), whose parameters are "
-                f"{', '.join(f for f in FAULT_FIELDS if n_faults and hasattr(d.faults.items[min(k, n_faults - 1)], f)) or 'none'}"
+                f"{', '.join(fault_parameters(d.faults.items[min(k, n_faults - 1)]) if n_faults else []) or 'none'}"
             )
         kind, write = FAULT_FIELDS[field], _fault_field(k, field)
         raw = lookup(cfg, key)

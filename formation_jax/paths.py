@@ -8,21 +8,28 @@ autodiff, so a user-defined path needs nothing but its position function.
 
 from __future__ import annotations
 
-from typing import Callable
+import abc
+from typing import Callable, ClassVar
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .fields import array_field
 from .kinematics import cos_sin
 
 
 class Path(eqx.Module):
-    """Base class: subclasses implement `position(theta) -> array (2,)`."""
+    """Base class: subclasses implement `position(theta) -> array (2,)` and
+    `sample_range`, and say whether they are `periodic` in theta."""
 
+    # One period of a periodic path is its whole curve (plotting.path_xy draws that).
+    periodic: eqx.AbstractClassVar[bool]
+
+    @abc.abstractmethod
     def position(self, theta):
-        raise NotImplementedError
+        """(x_d, y_d) at theta (3.2)."""
 
     def tangent(self, theta):
         """(x_d^theta, y_d^theta)."""
@@ -55,18 +62,20 @@ class Path(eqx.Module):
         d = self.tangent(theta)
         return jnp.sqrt(d[0] ** 2 + d[1] ** 2)
 
+    @abc.abstractmethod
     def sample_range(self):
         """theta interval over which Assumption 7 (tangent never zero) is checked."""
-        return (-1000.0, 1000.0)
 
 
 class Ellipse(Path):
     """x_d = x0 + R1 cos(k theta), y_d = y0 - R2 sin(k theta) (Sec. 3.2.6)."""
 
-    R1: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    R2: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    k: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    center: jnp.ndarray = eqx.field(converter=jnp.asarray, default=(0.0, 0.0))  # (x0, y0)
+    R1: jnp.ndarray = array_field()
+    R2: jnp.ndarray = array_field()
+    k: jnp.ndarray = array_field()
+    center: jnp.ndarray = array_field(default=(0.0, 0.0))  # (x0, y0)
+
+    periodic: ClassVar[bool] = True
 
     def position(self, theta):
         c, s = cos_sin(self.k * theta)  # once per evaluation (kinematics.cos_sin)
@@ -84,9 +93,11 @@ def Circle(R: float, k: float, center=(0.0, 0.0)) -> Ellipse:
 class SineWave(Path):
     """x_d = x0 + amplitude sin(2 pi theta / wavelength), y_d = y0 + theta (Sec. 3.4.6)."""
 
-    amplitude: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    wavelength: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    offset: jnp.ndarray = eqx.field(converter=jnp.asarray, default=(0.0, 0.0))  # (x0, y0)
+    amplitude: jnp.ndarray = array_field()
+    wavelength: jnp.ndarray = array_field()
+    offset: jnp.ndarray = array_field(default=(0.0, 0.0))  # (x0, y0)
+
+    periodic: ClassVar[bool] = True
 
     def position(self, theta):
         return jnp.stack(
@@ -103,8 +114,10 @@ class SineWave(Path):
 class StraightLine(Path):
     """p(theta) = start + theta * direction / |direction| (unit speed in theta)."""
 
-    start: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (2,)
-    direction: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (2,)
+    start: jnp.ndarray = array_field()  # (2,)
+    direction: jnp.ndarray = array_field()  # (2,)
+
+    periodic: ClassVar[bool] = False
 
     def position(self, theta):
         d = jnp.asarray(self.direction, dtype=float)
@@ -120,6 +133,8 @@ class UserPath(Path):
 
     fn: Callable = eqx.field(static=True)
     theta_range: tuple = (-1000.0, 1000.0)
+
+    periodic: ClassVar[bool] = False
 
     def position(self, theta):
         return jnp.asarray(self.fn(theta))

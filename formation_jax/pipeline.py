@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -13,7 +14,10 @@ import numpy as np
 
 from .metrics import solver_stats, summarize
 from .results import to_dataset, write_netcdf
-from .simulate import failure_reason, observations, signals
+from .simulate import Trajectory, failure_reason, observations, signals
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 
 class SolveFailed(RuntimeError):
@@ -22,9 +26,9 @@ class SolveFailed(RuntimeError):
 
 @dataclass
 class RunResult:
-    dataset: object
+    dataset: xr.Dataset
     metrics: dict
-    trajectory: object
+    trajectory: Trajectory
 
 
 def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
@@ -73,10 +77,10 @@ def safety_metrics(scenario, ts, obs) -> dict:
 
 
 def write_outputs(scenario, result: RunResult, outdir, plots: bool = True, command: str = "run",
-                  overwrite: bool = False, on_figure=None) -> list[str]:
+                  overwrite: bool = False) -> list[str]:
     """Write trajectory.nc, metrics.json, config.toml (the config that made the run) and
     figures into `outdir`, atomically and by the output rule of `command`
-    (outputs.write_folder). `on_figure(name)` is called as each figure is written."""
+    (outputs.write_folder)."""
     from .outputs import write_folder
 
     files = []

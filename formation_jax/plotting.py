@@ -110,7 +110,7 @@ def path_xy(path, theta, n=800):
 
     lo, hi = path.sample_range()
     th = np.asarray(theta)
-    if not (hasattr(path, "k") or hasattr(path, "wavelength")) or hi - lo < np.ptp(th):
+    if not path.periodic or hi - lo < np.ptp(th):
         lo, hi = th.min() - 0.1 * max(np.ptp(th), 100.0), th.max() + 0.1 * max(np.ptp(th), 100.0)
     return np.asarray(jax.vmap(path.position)(np.linspace(lo, hi, n)))
 

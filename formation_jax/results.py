@@ -1,9 +1,10 @@
 """Trajectory + signals -> xarray Dataset, and NetCDF read/write.
 
 Every state entry and every diagnostic signal of the design becomes a
-variable; dimensions are inferred from shapes: (T,) -> (time); (T, 3) ->
-(time, dof); (T, r, 3) -> (time, vessel, dof); (T, p, 3) -> (time, link, dof);
-(T, r) -> (time, vessel); anything else gets dims named <var>_dim<k>.
+variable; its dimensions are the design's declared ones (`Design.dims`:
+"vessel", "link", "dof" after "time"), never guessed from shapes, so a link
+signal stays on "link" when the graph has as many links as vessels. A signal
+the design does not declare gets dims named <var>_dim<k>.
 """
 
 from __future__ import annotations
@@ -16,37 +17,30 @@ import xarray as xr
 DOF = ["x", "y", "psi"]  # for eta; for nu the same axis means (u, v, r)
 
 
-def _dims(name, shape, r, p):
-    rest = shape[1:]
-    if rest == ():
-        return ("time",)
-    if rest == (3,):
-        return ("time", "dof")
-    if len(rest) == 2 and rest[1] == 3 and rest[0] == r:
-        return ("time", "vessel", "dof")
-    if len(rest) == 2 and rest[1] == 3 and p is not None and rest[0] == p:
-        return ("time", "link", "dof")
-    if len(rest) == 1 and rest[0] == r:
-        return ("time", "vessel")
-    return ("time",) + tuple(f"{name}_dim{k}" for k in range(1, len(shape)))
+def _dims(design, name, shape):
+    declared = design.dims.get(name)
+    if declared is None:
+        return ("time",) + tuple(f"{name}_dim{k}" for k in range(1, len(shape)))
+    if len(declared) != len(shape) - 1:
+        raise ValueError(f"{type(design).__name__}.dims[{name!r}] = {declared} does not fit its shape {shape} after time")
+    return ("time",) + declared
 
 
 def to_dataset(scenario, traj, sig: dict, metrics: dict | None = None) -> xr.Dataset:
     """Build the results Dataset (see the README's 'Output format')."""
     ys = {k: np.asarray(v) for k, v in traj.ys.items()}
     r = ys["eta"].shape[1]
-    B = getattr(scenario.design, "B", None)
-    p = None if B is None else int(np.asarray(B).shape[1])
     data = {}
     for name, arr in list(ys.items()) + [(k, np.asarray(v)) for k, v in sig.items()]:
         if name in data:
             raise ValueError(f"signal {name!r} collides with a state variable of the same name")
         if arr.ndim == 0 or arr.shape[0] != len(traj.ts):
             continue
-        data[name] = (_dims(name, arr.shape, r, p), arr)
+        data[name] = (_dims(scenario.design, name, arr.shape), arr)
     coords = {"time": np.asarray(traj.ts), "vessel": np.arange(1, r + 1), "dof": DOF}
-    if p is not None:
-        coords["link"] = np.arange(1, p + 1)
+    links = {arr.shape[dims.index("link")] for dims, arr in data.values() if "link" in dims}
+    if links:
+        coords["link"] = np.arange(1, links.pop() + 1)
     ds = xr.Dataset(data, coords=coords)
     ds.attrs.update(
         {

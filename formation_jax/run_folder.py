@@ -10,6 +10,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,13 +18,16 @@ from .cases import Scenario, build_scenario, resolved_config
 from .config import ConfigError, load_config
 from .results import read_netcdf
 
+if TYPE_CHECKING:
+    import xarray as xr
+
 
 @dataclass
 class RunFolder:
     path: Path
     scenario: Scenario
     config: dict  # its config.toml with the defaults filled in (what `show` prints)
-    dataset: object  # xarray.Dataset
+    dataset: xr.Dataset
     metrics: dict
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
+from .fields import array_field
 from .paths import Path
 from .schedules import Schedule
 
@@ -18,7 +19,7 @@ from .schedules import Schedule
 class SpeedAssignment(eqx.Module):
     path: Path
     U_d: Schedule
-    mu_gain: jnp.ndarray = eqx.field(converter=jnp.asarray, default=1.0)
+    mu_gain: jnp.ndarray = array_field(default=1.0)
 
     def v_s(self, theta, t):
         return self.U_d(t) / self.path.speed_norm(theta)

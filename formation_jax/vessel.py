@@ -18,17 +18,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import linalg3
+from .fields import array_field
 from .kinematics import rotate
 
 
 class Vessel(eqx.Module):
     """Model matrices of one fully actuated surface vessel (all 3x3)."""
 
-    M: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    D_L: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    D_u: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    D_v: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    D_r: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    M: jnp.ndarray = array_field()
+    D_L: jnp.ndarray = array_field()
+    D_u: jnp.ndarray = array_field()
+    D_v: jnp.ndarray = array_field()
+    D_r: jnp.ndarray = array_field()
     abs_eps: float = eqx.field(static=True, default=0.0)  # smooth |x| of (B.3) when > 0
 
     def speed_magnitudes(self, nu):

@@ -1,8 +1,17 @@
-"""Shared test set-up: float64, JAX's persistent compilation cache, shared solves."""
+"""Shared test set-up: float64, JAX's persistent compilation cache, shared solves, the
+unit tier's guard.
+
+Tiers: `-m unit` (no solve: the every-edit tier, under a minute), the default suite
+(scripts/test.sh: `-m "not heavy"`, `slow` included), `-m heavy`. A test marked `unit`
+that reaches simulate.integrate (the package's one diffeqsolve) fails with "a unit test
+ran a solve". FORMATION_JAX_NO_SOLVE=1 puts every test under that guard (how the unit
+tests were found: those that pass under it).
+"""
 
 import os
 
 import jax
+import pytest
 
 jax.config.update("jax_enable_x64", True)
 _cache = os.environ.get("FORMATION_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
@@ -21,8 +30,6 @@ _FIRST = ("test_sensitivity", "test_notebooks", "test_chapter4", "test_design3_c
 
 
 def pytest_collection_modifyitems(config, items):
-    import pytest
-
     def module(item):
         return item.module.__name__.rsplit(".", 1)[-1]
 
@@ -30,3 +37,31 @@ def pytest_collection_modifyitems(config, items):
         if module(item) in _ONE_WORKER:
             item.add_marker(pytest.mark.xdist_group(module(item)))
     items.sort(key=lambda it: _FIRST.index(module(it)) if module(it) in _FIRST else len(_FIRST))
+
+
+class SolveInUnitTest(AssertionError):
+    pass
+
+
+def _refuse_solves(setattr, who):
+    from formation_jax import outcomes, simulate
+
+    def refuse(*args, **kwargs):
+        raise SolveInUnitTest(f"a unit test ran a solve ({who()}); mark it otherwise")
+
+    for module in (simulate, outcomes):  # outcomes imported integrate by name
+        setattr(module, "integrate", refuse)
+
+
+def pytest_configure(config):
+    if os.environ.get("FORMATION_JAX_NO_SOLVE") == "1":  # module fixtures included
+        _refuse_solves(lambda m, k, v: setattr(m, k, v), lambda: os.environ.get("PYTEST_CURRENT_TEST", "?"))
+
+
+@pytest.fixture(autouse=True)
+def _no_solve_in_unit_tests(request, monkeypatch):
+    """A test marked unit must not solve (its module-scoped fixtures, instantiated
+    before this guard, must not either: unit tests use none that solve)."""
+    if request.node.get_closest_marker("unit") is not None:
+        _refuse_solves(monkeypatch.setattr, lambda: request.node.nodeid)
+    yield

@@ -257,7 +257,8 @@ def test_link_loss_design1_removes_gamma_k_from_both_ends():
     np.testing.assert_array_equal(alpha[2], 0.0)
     assert np.abs(alpha[0] - np.asarray(d.synchronization_input(eta, z))[0]).max() > 1.0  # vessel 1 lost a term
 
-    tree = eqx.tree_at(lambda x: (x.B, x.L1), d, (d.B[:, :1], d.L1[:3, :3]))
+    # rebuilt (not tree_at): the edge list and L1's structure are static fields derived from B and L1
+    tree = dataclasses.replace(d, B=d.B[:, :1], L1=d.L1[:3, :3], links=None, L1_block_diagonal=None)
     va, vb = _vf(lost, 1.0, y), _vf(tree, 1.0, y)
     for key in va:
         np.testing.assert_allclose(np.asarray(va[key]), np.asarray(vb[key]), rtol=1e-11, atol=1e-12, err_msg=key)

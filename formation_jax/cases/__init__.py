@@ -14,9 +14,13 @@ from __future__ import annotations
 import copy
 import importlib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..designs.common import Design
+    from ..simulate import SolverSettings
 
 from ..config import ConfigError, Section, dump_toml, load_config, load_text, with_defaults
 
@@ -36,10 +40,10 @@ class Scenario:
     design_name: str
     case: str
     title: str
-    design: Any
-    y0: Any
+    design: Design
+    y0: dict
     ts: np.ndarray
-    settings: Any
+    settings: SolverSettings
     config_text: str = ""
     thesis: dict = field(default_factory=dict)  # what the thesis reports for this case
     options: dict = field(default_factory=dict)  # case-specific edge options (e.g. thresholds)

@@ -22,7 +22,7 @@ def default_configs_dir() -> Path:
 
 def _say(args):
     """print, or nothing with --quiet."""
-    return (lambda *a, **k: None) if getattr(args, "quiet", False) else print
+    return (lambda *a, **k: None) if args.quiet else print
 
 
 def config_files(paths) -> list[Path]:

@@ -67,7 +67,7 @@ class Feedback:
 
     @classmethod
     def for_args(cls, args) -> "Feedback":
-        return cls(not getattr(args, "quiet", False) and on_terminal())
+        return cls(not args.quiet and on_terminal())
 
     @contextmanager
     def phase(self, text: str):

@@ -25,7 +25,7 @@ def _err(msg):
 
 def interrupted_message(args) -> str:
     kept = _KEPT.get(args.command, "nothing was written (outputs appear whole, at the end)")
-    return "interrupted; " + kept.format(out=getattr(args, "out", None))
+    return "interrupted; " + kept.format(out=args.out)
 
 
 def _solve_failures() -> tuple:

@@ -214,6 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
         "example:\n  formation-jax run configs/design1_case1.toml --set gains.potential.a=4000 --out runs/a4000",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    # Every command's namespace has `quiet` and `out` (a command without the option keeps these).
+    p.set_defaults(quiet=False, out=None)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _run_parsers(sub)
     _config_parsers(sub)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import ConfigError
-from .matrices import check_hurwitz, check_psd, check_spd, check_symmetric, lyapunov_P
+from .matrices import check_hurwitz, check_psd, check_spd, lyapunov_P
 from .numbers import _shape_str, parse_array, parse_number
 from .section import MISSING as _MISSING, Section
 

@@ -57,12 +57,13 @@ import jax
 import jax.numpy as jnp
 
 from .. import checks
+from ..fields import array_field
 from ..closed_loop import Control
 from ..faults import Faults, NoFaults
 from .. import linalg3
 from ..kinematics import angle_error, rotate, with_heading
 from ..vessel import Vessel
-from .common import Design, quadratic_sum, unit_rate
+from .common import Design, quadratic_sum
 from .group_agreement import GroupAgreement
 
 
@@ -77,11 +78,11 @@ class ClosedLoopGuidance(Design):
 
     guidance: GroupAgreement
     vessels: Vessel  # real vessels, stacked (leading axis r)
-    K_d: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) K_di = K_di^T > 0           (3.80)
-    K_p: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) K_pi = diag(k_p, k_p, k_psi) (3.76)
-    Lambda: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) K_pi Lambda_i > 0         (3.77)
-    Gamma: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) Gamma_i = Gamma_i^T > 0     (3.81)
-    disturbance: jnp.ndarray = eqx.field(kw_only=True, converter=jnp.asarray, default_factory=lambda: jnp.zeros(3))  # b (2.9), Earth frame
+    K_d: jnp.ndarray = array_field()  # (r, 3, 3) K_di = K_di^T > 0           (3.80)
+    K_p: jnp.ndarray = array_field()  # (r, 3, 3) K_pi = diag(k_p, k_p, k_psi) (3.76)
+    Lambda: jnp.ndarray = array_field()  # (r, 3, 3) K_pi Lambda_i > 0         (3.77)
+    Gamma: jnp.ndarray = array_field()  # (r, 3, 3) Gamma_i = Gamma_i^T > 0     (3.81)
+    disturbance: jnp.ndarray = array_field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b (2.9), Earth frame
     faults: Faults = eqx.field(kw_only=True, default_factory=NoFaults)
 
     def __check_init__(self):
@@ -97,6 +98,13 @@ class ClosedLoopGuidance(Design):
     # Sec. 3.3.8 measured (benchmarks/RESULTS.md): Tsit5 is cheaper than Kvaerno5 at rtol = atol = 1e-8.
     default_solver: ClassVar[str] = "Tsit5"
     error_signals: ClassVar[tuple[str, ...]] = ("z", "q", "s1", "b_tilde")  # summarized by Monte Carlo runs
+    dims: ClassVar[dict[str, tuple[str, ...]]] = {
+        **GroupAgreement.dims, "eta_v": ("vessel", "dof"), "nu_v": ("vessel", "dof"), "b_hat": ("vessel", "dof"), "tau_v": ("vessel", "dof"), "s1": ("vessel", "dof"),
+        "s2": ("vessel", "dof"), "nu_r": ("vessel", "dof"), "delta_v": ("vessel", "dof"), "b_tilde": ("vessel", "dof"), "estimating": ("vessel",),
+    }
+
+    def reference_path(self):
+        return self.guidance.path  # the virtual vessels' (Design 1's guidance)
 
     # ---------------------------------------------------------------- helpers
     @property
@@ -127,34 +135,20 @@ class ClosedLoopGuidance(Design):
         """delta_vi = R(psi_vi)^T R(psi_i) K_pi s_1i (3.94)."""
         return rotate(eta_vi[..., 2], rotate(eta_i[..., 2], linalg3.matvec(K_p, s1)), transpose=True)
 
-    def reference_velocity(self, Lam, eta_i, eta_vi, nu_vi, v_d, t, i):
-        """nu_ri = -Lambda_i s_1i + R(psi_i)^T (f_1i_dot + v_d) (3.77), (3.95).
-
-        f_1i_dot + v_d = R(psi_vi) f_2i with Design 1's f_2i on the virtual vessel.
-        """
-        l, l_dot = jax.jvp(self.guidance.formation, (t,), (unit_rate(t),))
-        return self.reference_velocity_given(Lam, eta_i, eta_vi, nu_vi, v_d, l[i], l_dot[i])
-
     def reference_velocity_given(self, Lam, eta_i, eta_vi, nu_vi, v_d, l_i, l_dot_i):
-        """`reference_velocity` with the formation's l_i, l_i_dot given."""
+        """nu_ri = -Lambda_i s_1i + R(psi_i)^T (f_1i_dot + v_d) (3.77), (3.95), with the
+        formation's l_i, l_i_dot given: f_1i_dot + v_d = R(psi_vi) f_2i with Design 1's f_2i
+        on the virtual vessel."""
         s1 = self.tracking_error(eta_i, eta_vi)
         f2 = self.guidance.f2_given(eta_vi, nu_vi, v_d, l_i, l_dot_i)
         return -linalg3.matvec(Lam, s1) + rotate(eta_i[..., 2], rotate(eta_vi[..., 2], f2), transpose=True)
 
-    def tracking_law(self, vessel, K_d, K_p, Lam, eta_i, nu_i, b_hat_i, eta_vi, nu_vi, nu_vi_dot, v_d, v_d_dot, t, i):
-        """Adaptive backstepping law (3.80) for real vessel i.
-
-        nu_ri_dot by a jvp along (eta_i_dot, eta_vi_dot, nu_vi_dot, v_d_dot, 1).
-        Returns (tau_i, s_1i, s_2i, nu_ri).
-        """
-        jet = jax.tree_util.tree_map(lambda x: x[i], self.guidance.formation_jet(t))
-        return self.tracking_law_given(vessel, K_d, K_p, Lam, eta_i, nu_i, b_hat_i, eta_vi, nu_vi, nu_vi_dot, v_d,
-                                       v_d_dot, jet)
-
     def tracking_law_given(self, vessel, K_d, K_p, Lam, eta_i, nu_i, b_hat_i, eta_vi, nu_vi, nu_vi_dot, v_d, v_d_dot,
                            jet_i):
-        """`tracking_law` with the vessel's formation jet (l_i, l_i_dot, l_i_ddot) given; also
-        for all vessels at once (stacked arguments, v_d and v_d_dot shared: no vmap over vessels)."""
+        """Adaptive backstepping law (3.80) for real vessel i, with the vessel's formation jet
+        (l_i, l_i_dot, l_i_ddot) given; also for all vessels at once (stacked arguments, v_d
+        and v_d_dot shared: no vmap over vessels). nu_ri_dot by a jvp along (eta_i_dot,
+        eta_vi_dot, nu_vi_dot, v_d_dot, l_i_dot, l_i_ddot). Returns (tau_i, s_1i, s_2i, nu_ri)."""
         l_i, l_dot_i, l_ddot_i = jet_i
         nu_r, nu_r_dot = jax.jvp(
             lambda e, ev, nv, vd, l, ld: self.reference_velocity_given(Lam, e, ev, nv, vd, l, ld),

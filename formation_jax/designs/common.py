@@ -11,6 +11,7 @@ import jax.numpy as jnp
 
 from .. import closed_loop, linalg3
 from ..faults import Faults
+from ..paths import Path
 from ..vessel import Vessel
 
 
@@ -26,6 +27,9 @@ class Design(eqx.Module):
     faults: eqx.AbstractVar[Faults]
     # The signals of `evaluate` a batch summarizes by their inf-norms (experiments/batch.py).
     error_signals: eqx.AbstractClassVar[tuple[str, ...]]
+    # The axes after time of every state entry and signal, by name (results.py's Dataset):
+    # "vessel" (r), "link" (the graph's p links), "dof" (x, y, psi or u, v, r).
+    dims: eqx.AbstractClassVar[dict[str, tuple[str, ...]]]
 
     @abc.abstractmethod
     def control(self, t, y, sensed):
@@ -35,6 +39,10 @@ class Design(eqx.Module):
     def quadratic_errors(self, signals):
         """(sync, path): the weighted squared synchronization and path errors at one time from
         `control`'s signals, the integrands of the outcome metrics (metrics/smooth.py)."""
+
+    @abc.abstractmethod
+    def reference_path(self) -> Path:
+        """The path p_d(theta) the formation follows (3.2)."""
 
     @property
     @abc.abstractmethod
@@ -82,11 +90,6 @@ def unit_rate(t):
 def quadratic_sum(x, W):
     """sum_i x_i^T W_i x_i for x (r, n) and W (r, n, n)."""
     return jnp.sum(linalg3.quadratic(x, W))
-
-
-def along(f, primals, tangents):
-    """(f(x), df/dt) for x(t) with dx/dt = tangents: one forward-mode jvp."""
-    return jax.jvp(f, primals, tangents)
 
 
 def resolve_acceleration(tau_fn, dtau_dnudot, vessel, nu):

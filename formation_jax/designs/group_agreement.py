@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import checks, graph
+from ..fields import array_field
 from ..activation import Exponential, One, QuadraticPotential, QuarticPotential
 from ..closed_loop import Control
 from ..faults import Faults, NoFaults
@@ -58,20 +59,20 @@ class GroupAgreement(Design):
     except `leader` (0-based index of the acting leader j*)."""
 
     vessels: Vessel  # stacked, leading axis r
-    B: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, p) incidence matrix (2.10)
+    B: jnp.ndarray = array_field()  # (r, p) incidence matrix (2.10)
     path: Path
     formation: Schedule  # l_i(t), shape (r, 3)
     speed: SpeedAssignment  # v_s(theta, t), mu(theta)
-    K_d: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3)
-    A: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3, 3) Hurwitz
-    P: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3, 3), P A + A^T P = -Q < 0
-    L1: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3p, 3p)
-    L2: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3, 3)
+    K_d: jnp.ndarray = array_field()  # (r, 3, 3)
+    A: jnp.ndarray = array_field()  # (3, 3) Hurwitz
+    P: jnp.ndarray = array_field()  # (3, 3), P A + A^T P = -Q < 0
+    L1: jnp.ndarray = array_field()  # (3p, 3p)
+    L2: jnp.ndarray = array_field()  # (3, 3)
     potential: QuadraticPotential | QuarticPotential = QuadraticPotential(3000.0, 6e5)
     sigma1: Exponential | One = Exponential(2.5)
     sigma2: Exponential | One = Exponential(2.5)
     beta: Exponential | One = One()
-    disturbance: jnp.ndarray = eqx.field(kw_only=True, converter=jnp.asarray, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
+    disturbance: jnp.ndarray = array_field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
     faults: Faults = eqx.field(kw_only=True, default_factory=NoFaults)
     leader: int = eqx.field(static=True, default=0)
     # Frame of the damping gain: "body" (thesis (3.9): -K_d zeta_i) or "earth" (the
@@ -107,6 +108,15 @@ class GroupAgreement(Design):
     name: ClassVar[str] = "design1"
     default_solver: ClassVar[str] = "Tsit5"
     error_signals: ClassVar[tuple[str, ...]] = ("z", "q")  # summarized by Monte Carlo runs
+    dims: ClassVar[dict[str, tuple[str, ...]]] = {
+        "eta": ("vessel", "dof"), "nu": ("vessel", "dof"), "theta": (), "tau": ("vessel", "dof"), "tau_command": ("vessel", "dof"), "x0": ("vessel", "dof"),
+        "z": ("link", "dof"), "q": ("dof",), "zeta": ("vessel", "dof"), "v_d": ("dof",), "theta_dot": (), "v_s": (),
+        "path_speed": (), "p_d": ("dof",), "U_d": (), "sigma1": (), "sigma2": (), "beta": (),
+        "at_limit": ("vessel",), "lyapunov": (), "lyapunov_rate_bound": (),
+    }
+
+    def reference_path(self):
+        return self.path
 
     # ------------------------------------------------------------------ signals
     @property

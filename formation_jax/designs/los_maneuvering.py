@@ -63,6 +63,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..fields import array_field
 from ..activation import Exponential, One
 from .. import checks
 from ..closed_loop import Control
@@ -116,21 +117,21 @@ class LosManeuvering(Design):
     path: Path
     formation: Schedule  # l_i(t), shape (r, 3)
     U_d: Schedule  # desired surge speed of F, scalar
-    A1: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) Hurwitz
-    P1: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3), P A + A^T P = -Q < 0
-    K_d: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (r, 3, 3) SPD
-    A_zeta: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3, 3) SPD
-    L: jnp.ndarray = eqx.field(converter=jnp.asarray)  # (3r, 3r) symmetric PSD
-    mu_theta: jnp.ndarray = eqx.field(converter=jnp.asarray, default=1e-2)
-    mu_zeta: jnp.ndarray = eqx.field(converter=jnp.asarray, default=2.1021e-5)
-    rho: jnp.ndarray = eqx.field(converter=jnp.asarray, default=1e-4)
-    k_zeta3: jnp.ndarray = eqx.field(converter=jnp.asarray, default=0.015)
-    Delta: jnp.ndarray = eqx.field(converter=jnp.asarray, default=50.0)
+    A1: jnp.ndarray = array_field()  # (r, 3, 3) Hurwitz
+    P1: jnp.ndarray = array_field()  # (r, 3, 3), P A + A^T P = -Q < 0
+    K_d: jnp.ndarray = array_field()  # (r, 3, 3) SPD
+    A_zeta: jnp.ndarray = array_field()  # (3, 3) SPD
+    L: jnp.ndarray = array_field()  # (3r, 3r) symmetric PSD
+    mu_theta: jnp.ndarray = array_field(default=1e-2)
+    mu_zeta: jnp.ndarray = array_field(default=2.1021e-5)
+    rho: jnp.ndarray = array_field(default=1e-4)
+    k_zeta3: jnp.ndarray = array_field(default=0.015)
+    Delta: jnp.ndarray = array_field(default=50.0)
     sigma1: Exponential = Exponential(0.2)
     sigma2: Exponential | One = Exponential(0.2)
     sigma3: Exponential = Exponential(0.2)
-    omega_l: jnp.ndarray = eqx.field(converter=jnp.asarray, default=100.0)
-    disturbance: jnp.ndarray = eqx.field(kw_only=True, converter=jnp.asarray, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
+    omega_l: jnp.ndarray = array_field(default=100.0)
+    disturbance: jnp.ndarray = array_field(kw_only=True, default_factory=lambda: jnp.zeros(3))  # b of (2.9), Earth frame
     faults: Faults = eqx.field(kw_only=True, default_factory=NoFaults)
     relative_heading: bool = eqx.field(static=True, default=False)
 
@@ -149,6 +150,17 @@ class LosManeuvering(Design):
     name: ClassVar[str] = "design3"
     default_solver: ClassVar[str] = "Kvaerno5"
     error_signals: ClassVar[tuple[str, ...]] = ("z1", "zeta3_tilde", "cross_track", "along_track")  # Monte Carlo summaries
+    dims: ClassVar[dict[str, tuple[str, ...]]] = {
+        "eta": ("vessel", "dof"), "nu": ("vessel", "dof"), "theta": (), "zeta": ("dof",), "omega_zeta": ("dof",), "tau": ("vessel", "dof"),
+        "tau_command": ("vessel", "dof"), "eta_d": ("vessel", "dof"), "z1": ("vessel", "dof"), "z2": ("vessel", "dof"), "alpha": ("vessel", "dof"), "z1_norm_inf": (),
+        "z1_L": (), "zeta3_tilde": (), "psi_los": (), "cross_track": (), "along_track": (),
+        "path_point": ("dof",), "f_zeta": ("dof",), "frame_velocity": ("dof",), "theta_dot": (),
+        "V3_gradient": ("dof",), "U_d": (), "sigma1": (), "sigma2": (), "at_limit": ("vessel",), "lyapunov": (),
+        "lyapunov_rate_bound": (),
+    }
+
+    def reference_path(self):
+        return self.path
 
     @property
     def r(self):

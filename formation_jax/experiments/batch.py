@@ -33,7 +33,6 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp

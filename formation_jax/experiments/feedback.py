@@ -57,10 +57,6 @@ class Solving:
         else:
             self.bar.update(k)
 
-    def postfix(self, text: str) -> None:
-        if self.bar is not None:
-            self.bar.set_postfix_str(text)
-
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()

@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import jax
 import numpy as np
@@ -28,7 +29,9 @@ from ..config import ConfigError, Section
 from .batch import Engine, StudySummary, combine, constants_of, failure_reasons, stack_designs
 from .study_spec import Study, apply, draw, item_where, probe_configs, row_values
 
-STATUS = ("success", "num_steps", "num_rejected_steps", "result_code", "reason")
+if TYPE_CHECKING:
+    from ..cases import Scenario
+
 
 
 # ------------------------------------------------------------------ building
@@ -71,8 +74,8 @@ class Base:
 
     cfg: dict
     text: str
-    scenario: object
-    raw: object
+    scenario: Scenario
+    raw: Scenario
     probes: list = field(default_factory=list)  # designs of check_study's probe scenarios
 
 

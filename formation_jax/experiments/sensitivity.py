@@ -40,6 +40,7 @@ import copy
 import math
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import diffrax
 import equinox as eqx
@@ -53,6 +54,10 @@ from ..config.paths import format_index, format_path, lookup, set_path
 from ..parameters import apply, from_free, resolve, to_free
 from ..pipeline import SolveFailed
 from ..simulate import SolverSettings, solve
+
+if TYPE_CHECKING:
+    from ..cases import Scenario
+    from ..designs.common import Design
 
 ABS_EPS = 1e-4  # m/s and rad/s: the smooth |x| of the damping (B.3) on the gradient path
 # Tolerances of the gradient solves when the caller gives no settings: the config's, tightened
@@ -101,13 +106,13 @@ def log_sensitivity(params, grads):
 class Problem:
     """A metric as a function of config-path parameters on one scenario (smoothed damping)."""
 
-    scenario: object
+    scenario: Scenario
     metric: str
     params: dict  # path -> Parameter
     ts: np.ndarray
     settings: SolverSettings
     eps: float
-    base: object = None  # the design with the smooth damping
+    base: Design | None = None  # the design with the smooth damping
     kink_eps: float = 0.0  # > 0: the steps resolve the smooth |nu| (outcomes._solve)
 
     @property

@@ -77,7 +77,10 @@ def stiffness_report(
     """
     if n_times is not None:
         n_samples = n_times
-    if hasattr(design, "design") and hasattr(design, "y0"):  # a Scenario
+    from ..cases import Scenario
+    from ..simulate import Trajectory
+
+    if isinstance(design, Scenario):
         sc = design
         design = sc.design
         if traj_or_y0 is None:
@@ -88,7 +91,7 @@ def stiffness_report(
                 raise RuntimeError(f"{sc.case}: {failure_reason(traj_or_y0)}")
     if traj_or_y0 is None:
         raise ValueError("stiffness_report needs a Trajectory or a state")
-    if hasattr(traj_or_y0, "ys") and hasattr(traj_or_y0, "ts"):
+    if isinstance(traj_or_y0, Trajectory):
         ts_all = np.asarray(traj_or_y0.ts)
         idx = np.unique(np.linspace(0, len(ts_all) - 1, min(n_samples, len(ts_all))).round().astype(int))
         ts = jnp.asarray(ts_all[idx])

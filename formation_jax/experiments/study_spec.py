@@ -283,9 +283,5 @@ def probe_configs(study: Study, cfg: dict):
             yield it, applied[it.path], conf
 
 
-def describe(value) -> str:
-    return json.dumps(value) if not isinstance(value, float) else f"{value:g}"
-
-
 def item_where(it: Item) -> str:
     return f"{it.where} ({format_path(parse_path(it.path))})"

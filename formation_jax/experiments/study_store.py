@@ -41,6 +41,7 @@ class StudyDir:
         self.identity_hash = identity_hash(identity)
         self.kind = kind
         self.chunk = int(chunk)
+        self._written = 0  # chunks this process wrote (FORMATION_JAX_KILL_AFTER_CHUNKS counts them)
 
     @property
     def chunks_dir(self) -> Path:
@@ -89,7 +90,7 @@ class StudyDir:
         buf = io.BytesIO()
         np.savez(buf, **table)
         atomic_write_bytes(self.chunk_path(c), buf.getvalue())
-        self._written = getattr(self, "_written", 0) + 1
+        self._written += 1
         kill_after = os.environ.get("FORMATION_JAX_KILL_AFTER_CHUNKS")  # fault injection for the resume test
         if kill_after and self._written >= int(kill_after):
             import signal
