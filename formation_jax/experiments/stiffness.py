@@ -27,6 +27,15 @@ from jax.flatten_util import ravel_pytree
 EXPLICIT_STABILITY = {"Tsit5": 3.5, "Dopri5": 3.3, "RK4": 2.8, "Euler": 2.0}
 
 
+def _key_name(k) -> str:
+    """A state pytree's path entry as a name: a dict key, a sequence index, else its text."""
+    if isinstance(k, jax.tree_util.DictKey):
+        return str(k.key)
+    if isinstance(k, jax.tree_util.SequenceKey):
+        return str(k.idx)
+    return str(k)
+
+
 def state_labels(y) -> list[str]:
     """Names of the flattened state components, e.g. 'eta[1,2]' (vessel 1's east position),
     'omega_zeta[2]', 'theta' (1-based indices as in config paths, in the order of ravel_pytree)."""
@@ -35,7 +44,7 @@ def state_labels(y) -> list[str]:
     labels = []
     leaves = jax.tree_util.tree_leaves_with_path(y)
     for path, leaf in leaves:
-        name = ".".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path)
+        name = ".".join(_key_name(k) for k in path)
         shape = np.shape(leaf)
         if shape == ():
             labels.append(name)
