@@ -49,12 +49,6 @@ from .metrics.windows import after_fault_weight
 from .simulate import IMPLICIT_SOLVERS, ROSENBROCK_SOLVERS, Trajectory, all_finite, integrate
 from .vessel import Vessel
 
-def quadratic_errors(design, signals):
-    """(sync, path) weighted squared errors of one design at one time (the design's own
-    `quadratic_errors`, metrics/smooth.py)."""
-    return design.quadratic_errors(signals)
-
-
 def _hard_limit(design):
     """True if the fault chain has a hard (non-smooth) surge or force limit (static)."""
     return any(f.is_limit and not f.smooth for f in design.faults.items)
@@ -67,14 +61,14 @@ def _pair_distances(eta):
 def _sample(design, t, x):
     """What is kept at an output time: (|z|_L1^2, pairwise distances, at_limit)."""
     control, _, _, limit = closed_loop.step(design, t, x)
-    sync, _ = quadratic_errors(design, control.signals)
+    sync, _ = design.quadratic_errors(control.signals)
     return sync, _pair_distances(x["eta"]), jnp.max(limit)
 
 
 def _sample_observed(design, t, x):
     """_sample and the closed_loop.Observation at an output time (one evaluation of the loop)."""
     control, _, _, limit = closed_loop.step(design, t, x)
-    sync, _ = quadratic_errors(design, control.signals)
+    sync, _ = design.quadratic_errors(control.signals)
     return (sync, _pair_distances(x["eta"]), jnp.max(limit)), closed_loop.observation(control, limit, x)
 
 
@@ -105,7 +99,7 @@ def augmented_field(design, kink_eps=0.0):
 
     def field(t, Y, args=None):
         control, tau, derivative, _ = closed_loop.step(design, t, Y["x"])
-        sync, path = quadratic_errors(design, control.signals)
+        sync, path = design.quadratic_errors(control.signals)
         out = {"x": derivative, "acc": jnp.stack([sync, path, jnp.sum(tau**2)])}
         if kink_eps > 0:
             out["kink"] = {k: KINK_SCALE * _kink_rate(Y["x"][k], derivative[k], kink_eps) for k in Y["kink"]}
@@ -209,7 +203,7 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
 
     def at_end(t, Y, args):
         control, _, _, _ = closed_loop.step(design, t, Y["x"])
-        return Y["acc"], quadratic_errors(design, control.signals), Y["x"]
+        return Y["acc"], design.quadratic_errors(control.signals), Y["x"]
 
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=at_ts), diffrax.SubSaveAt(t1=True, fn=at_end)])
     sol = integrate(augmented_field(design, kink_eps), Y0, ts, settings, design.jump_times, saveat, progress=progress,

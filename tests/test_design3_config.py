@@ -11,6 +11,8 @@ import pytest
 from formation_jax.cases import scenario_from_text
 from formation_jax.config import ConfigError
 
+pytestmark = pytest.mark.unit  # no solve (tests/conftest.py)
+
 BASE = Path("configs/design3_case1.toml").read_text()
 CASE2 = Path("configs/design3_case2.toml").read_text()
 # D3-1 with Kvaerno5 and a root finder (the configs use Rodas5P, which has none)

@@ -9,6 +9,8 @@ from hypothesis import strategies as st
 
 from formation_jax.graph import GraphError, check_assumption1, components, incidence_matrix
 
+pytestmark = pytest.mark.unit  # no solve (tests/conftest.py)
+
 
 def test_thesis_graph():
     """Two links, vessel 1 the positive end of both (Sec. 3.2.6)."""

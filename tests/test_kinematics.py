@@ -5,11 +5,14 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from formation_jax import kinematics
 from formation_jax.kinematics import S, angle_error, rotation, shortest_angle, wrap_pose_error
+
+pytestmark = pytest.mark.unit  # no solve (tests/conftest.py)
 
 finite = dict(allow_nan=False, allow_infinity=False, allow_subnormal=False)  # XLA flushes subnormals to 0
 angles = st.floats(-200.0, 200.0, **finite)

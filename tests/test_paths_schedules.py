@@ -15,6 +15,8 @@ from formation_jax import schedules
 from formation_jax.paths import Circle, Ellipse, PathError, SineWave, StraightLine, UserPath, check_regular
 from formation_jax.speed import SpeedAssignment
 
+pytestmark = pytest.mark.unit  # no solve (tests/conftest.py)
+
 finite = dict(allow_nan=False, allow_infinity=False, allow_subnormal=False)
 
 

@@ -3,9 +3,12 @@
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from formation_jax.cases import design1, design3
 from formation_jax.summary import NOT_EVALUATED, threshold_rows
+
+pytestmark = pytest.mark.unit  # no solve (tests/conftest.py)
 
 
 def _case(thesis, t_final, **options):

@@ -10,6 +10,8 @@ from hypothesis import strategies as st
 from formation_jax import vessel
 from formation_jax.kinematics import rotation
 
+pytestmark = pytest.mark.unit  # no solve (tests/conftest.py)
+
 # Appendix B, typed again from the thesis (B.4)-(B.9), independently of vessel.py
 M_R = 1e7 * np.array(
     [[0.026267070914126, 0, 0], [0, 0.026267070914126, -0.127532446870796], [0, -0.127532446870796, 3.632552946785921]]
