@@ -88,23 +88,31 @@ class SolverSettings(eqx.Module):
         return diffrax.ClipStepSizeController(pid, jump_ts=jump_ts)
 
 
-# diffrax's outcomes of a solve by their public names (diffrax.RESULTS.<name>), numbered
-# as diffrax numbers them; `result_code` is a solve's index here (len(RESULT_NAMES): another).
-RESULT_NAMES = ("successful", "max_steps_reached", "singular", "breakdown", "stagnation", "conlim",
-                "nonfinite_input", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite",
-                "dt_min_reached", "event_occurred", "max_steps_rejected", "internal_error")
-_RESULT_ITEMS = (diffrax.RESULTS.successful, diffrax.RESULTS.max_steps_reached, diffrax.RESULTS.singular,
-                 diffrax.RESULTS.breakdown, diffrax.RESULTS.stagnation, diffrax.RESULTS.conlim,
-                 diffrax.RESULTS.nonfinite_input, diffrax.RESULTS.nonlinear_max_steps_reached,
-                 diffrax.RESULTS.nonlinear_divergence, diffrax.RESULTS.nonfinite, diffrax.RESULTS.dt_min_reached,
-                 diffrax.RESULTS.event_occurred, diffrax.RESULTS.max_steps_rejected, diffrax.RESULTS.internal_error)
+# diffrax's outcomes of a solve by their public names, in diffrax's own order; a solve's
+# `result_code` is its index here (len(RESULT_NAMES): an outcome this table does not know).
+_RESULTS = {
+    "successful": diffrax.RESULTS.successful,
+    "max_steps_reached": diffrax.RESULTS.max_steps_reached,
+    "singular": diffrax.RESULTS.singular,
+    "breakdown": diffrax.RESULTS.breakdown,
+    "stagnation": diffrax.RESULTS.stagnation,
+    "conlim": diffrax.RESULTS.conlim,
+    "nonfinite_input": diffrax.RESULTS.nonfinite_input,
+    "nonlinear_max_steps_reached": diffrax.RESULTS.nonlinear_max_steps_reached,
+    "nonlinear_divergence": diffrax.RESULTS.nonlinear_divergence,
+    "nonfinite": diffrax.RESULTS.nonfinite,
+    "dt_min_reached": diffrax.RESULTS.dt_min_reached,
+    "event_occurred": diffrax.RESULTS.event_occurred,
+    "max_steps_rejected": diffrax.RESULTS.max_steps_rejected,
+    "internal_error": diffrax.RESULTS.internal_error,
+}
+RESULT_NAMES = tuple(_RESULTS)
 
 
 def result_code(result) -> jnp.ndarray:
     """The integer code of a diffrax RESULTS (the index of its name in RESULT_NAMES), by
     comparisons with the public items only; traced and vmapped results pass through."""
-    return jnp.select([result == item for item in _RESULT_ITEMS], list(range(len(_RESULT_ITEMS))),
-                      len(_RESULT_ITEMS))
+    return jnp.select([result == item for item in _RESULTS.values()], list(range(len(_RESULTS))), len(_RESULTS))
 
 
 def all_finite(tree) -> jnp.ndarray:
@@ -115,7 +123,7 @@ def all_finite(tree) -> jnp.ndarray:
 class Trajectory(eqx.Module):
     """Saved states at `ts` (pytree with leading time axis) and solver statistics.
 
-    `result` is diffrax's RESULTS of the solve (`result_code` its integer code, RESULT_NAMES));
+    `result` is diffrax's RESULTS of the solve (`result_code` its index in RESULT_NAMES);
     `success` is result == successful and every saved state finite."""
 
     ts: jnp.ndarray

@@ -72,6 +72,7 @@ def test_marker_names_the_command_and_the_version(run_dir):
     assert marker_command(run_dir) == "run"
 
 
+@pytest.mark.unit
 def test_write_folder_rule(tmp_path):
     f = foreign_folder(tmp_path / "x")
     with pytest.raises(ConfigError, match=r"holds 1 entry \(notes.tex\) not written by formation-jax run; .*--overwrite"):
@@ -99,6 +100,7 @@ def test_write_folder_rule(tmp_path):
     assert marker_command(tmp_path / "empty") == "run"
 
 
+@pytest.mark.unit
 def test_open_folder_of_a_study(tmp_path):
     f = foreign_folder(tmp_path / "s")
     with pytest.raises(ConfigError, match="not written by formation-jax montecarlo"):
@@ -113,6 +115,7 @@ def test_open_folder_of_a_study(tmp_path):
         check_folder(tmp_path / "s", "sweep")
 
 
+@pytest.mark.unit
 def test_modes_follow_the_umask(tmp_path, umask027):
     write_folder(tmp_path / "x", lambda t: (t / "a.txt").write_text("1"), "run")
     assert mode(tmp_path / "x") == 0o750 and mode(tmp_path / "x" / "a.txt") == 0o640
@@ -240,6 +243,7 @@ def test_stiffness_json_replaces_its_own_file(tmp_path, cfg):
     assert rep["written_by"].startswith("formation-jax stiffness ") and len(rep["times"]) == 2
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("command", ["sensitivity", "tune"])
 def test_gradient_commands_refuse_before_solving(tmp_path, capsys, command):
     args = [command, str(CONFIGS / "design1_case1.toml"), "--metric", "sync_energy", "--wrt", "gains.potential.a"]
@@ -308,6 +312,7 @@ def test_help_imports_no_jax():
 
 @pytest.mark.parametrize("command", ["run", "reproduce", "validate", "show", "plot", "compare", "animate", "stiffness",
                                      "montecarlo", "sweep", "sensitivity", "tune"])
+@pytest.mark.unit
 def test_every_option_has_help_and_tune_shows_its_default(command):
     from formation_jax.cli import build_parser
 
@@ -320,12 +325,14 @@ def test_every_option_has_help_and_tune_shows_its_default(command):
         assert next(a for a in sub._actions if a.dest == "n").default == 4
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("samples", ["0", "-3"])
 def test_stiffness_samples_must_be_positive(samples, capsys):
     code = main(["stiffness", str(CONFIGS / "design1_case1.toml"), "--samples", samples])
     one_line_refusal(capsys, code, f"--samples = {samples} must be a whole number of at least 1")
 
 
+@pytest.mark.unit
 def test_tune_learning_rate_must_be_positive(tmp_path, capsys):
     code = main(["tune", str(CONFIGS / "design1_case1.toml"), "--metric", "sync_energy", "--wrt", "gains.potential.a",
                  "--lr", "-1", "--out", str(tmp_path / "t")])
@@ -333,6 +340,7 @@ def test_tune_learning_rate_must_be_positive(tmp_path, capsys):
     assert not (tmp_path / "t").exists()
 
 
+@pytest.mark.unit
 def test_validate_a_folder(tmp_path, capsys):
     d = tmp_path / "cfgs"
     d.mkdir()
@@ -345,12 +353,14 @@ def test_validate_a_folder(tmp_path, capsys):
     one_line_refusal(capsys, main(["validate", str(tmp_path / "empty")]), "is a folder with no *.toml configs")
 
 
+@pytest.mark.unit
 def test_reproduce_only_names_no_config(capsys, tmp_path):
     code = main(["reproduce", "--only", "design9", "--out", str(tmp_path / "r")])
     err = one_line_refusal(capsys, code, "--only 'design9': no config name in", "contains it; the names are design1_blackout, design1_case1")
     assert "design3_case1" in err and not (tmp_path / "r").exists()
 
 
+@pytest.mark.unit
 def test_interrupt_message_is_true_for_the_command():
     from types import SimpleNamespace as A
 
@@ -359,6 +369,7 @@ def test_interrupt_message_is_true_for_the_command():
     assert "chunks" not in interrupted_message(A(command="reproduce", out="x"))
 
 
+@pytest.mark.unit
 def test_feedback_phase_lines_only_when_enabled(capsys):
     s = io.StringIO()
     with Feedback(True, s).phase("solving D1-1") as ph:
