@@ -65,6 +65,7 @@ BAD = [
 ]
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("label,edit,message", BAD, ids=[b[0] for b in BAD])
 def test_bad_config_exit_2_one_sentence_nothing_written(tmp_path, capsys, label, edit, message):
     old, new = edit
@@ -81,6 +82,7 @@ def test_bad_config_exit_2_one_sentence_nothing_written(tmp_path, capsys, label,
     assert list(tmp_path.iterdir()) == [cfg]
 
 
+@pytest.mark.unit
 def test_missing_file_and_bad_toml(tmp_path, capsys):
     assert main(["validate", str(tmp_path / "nope.toml")]) == 2
     assert "does not exist" in capsys.readouterr().err
@@ -89,6 +91,7 @@ def test_missing_file_and_bad_toml(tmp_path, capsys):
     assert "is not valid TOML" in capsys.readouterr().err
 
 
+@pytest.mark.unit
 def test_validate_all_repository_configs(capsys):
     configs = sorted(str(p) for p in CONFIGS.glob("design1_*.toml"))
     assert main(["validate", *configs]) == 0
@@ -134,6 +137,7 @@ def test_stiffness_command(tmp_path, capsys):
 COMMANDS = ["run", "reproduce", "validate", "show", "plot", "compare", "stiffness", "montecarlo", "sweep"]
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("command", [None] + COMMANDS)
 def test_help_ends_with_an_example(command, capsys):
     """`formation-jax --help` and every subcommand's help end with an example of that command."""

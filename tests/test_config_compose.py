@@ -14,6 +14,8 @@ from formation_jax.cli import main
 from formation_jax.config import ConfigError, dump_toml, load_config
 from formation_jax.config.paths import apply_overrides, format_path, parse_override, parse_path
 
+pytestmark = pytest.mark.unit  # no solve (tests/conftest.py)
+
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 BASE = (CONFIGS / "design1_case1.toml").read_text()
 

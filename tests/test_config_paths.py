@@ -15,6 +15,8 @@ from formation_jax.experiments.runner import GridSource
 from formation_jax.experiments.sweep import parse_axis, sweep
 from formation_jax.parameters import resolve
 
+pytestmark = pytest.mark.unit  # no solve (tests/conftest.py)
+
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 BLACKOUT = CONFIGS / "design1_blackout.toml"  # faults and a [montecarlo] section
 CASE1 = CONFIGS / "design1_case1.toml"  # [[formation.steps]]

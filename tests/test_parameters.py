@@ -16,6 +16,8 @@ from formation_jax.gains import lyapunov_solve
 from formation_jax.parameters import apply, from_free, resolve, to_free
 from formation_jax.config import dump_toml as dumps
 
+pytestmark = pytest.mark.unit  # no solve (tests/conftest.py)
+
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 

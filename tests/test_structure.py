@@ -46,7 +46,7 @@ def _design2():
     return d, h2.case_state(d)
 
 
-@pytest.mark.parametrize("case", [_design1, _design2, h3.case1], ids=["design1", "design2", "design3"])
+@pytest.mark.parametrize("case", [_design1, _design2, h3.case2], ids=["design1", "design2", "design3_relative_heading"])
 def test_every_state_and_signal_has_declared_dims_that_fit(case):
     """Shapes never name a dimension: at_limit, a vector over the 3 vessels, is not on "dof"
     (the shape rule's (T, 3) -> dof made it so), and a link signal is on "link" whatever
@@ -56,7 +56,7 @@ def test_every_state_and_signal_has_declared_dims_that_fit(case):
     sig.pop("derivative")
     for name, leaf in list(y0.items()) + list(sig.items()):
         dims = results._dims(design, name, (7,) + tuple(np.shape(leaf)))
-        assert all(not d.startswith(name) for d in dims), (name, dims)  # declared, not generic
+        assert name in design.dims and all(not d.startswith(name) for d in dims), (name, dims)  # declared
     assert results._dims(design, "at_limit", (7, 3)) == ("time", "vessel")
     if design.name != "design3":
         assert results._dims(design, "z", (7, 3, 3)) == ("time", "link", "dof")

@@ -28,7 +28,8 @@ class Design(eqx.Module):
     # The signals of `evaluate` a batch summarizes by their inf-norms (experiments/batch.py).
     error_signals: eqx.AbstractClassVar[tuple[str, ...]]
     # The axes after time of every state entry and signal, by name (results.py's Dataset):
-    # "vessel" (r), "link" (the graph's p links), "dof" (x, y, psi or u, v, r).
+    # "vessel" (r), "link" (the graph's p links), "dof" (x, y, psi or u, v, r), or the
+    # design's own (Design 3's "filter_state" of (3.188)).
     dims: eqx.AbstractClassVar[dict[str, tuple[str, ...]]]
 
     @abc.abstractmethod

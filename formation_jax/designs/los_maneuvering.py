@@ -157,6 +157,8 @@ class LosManeuvering(Design):
         "path_point": ("dof",), "f_zeta": ("dof",), "frame_velocity": ("dof",), "theta_dot": (),
         "V3_gradient": ("dof",), "U_d": (), "sigma1": (), "sigma2": (), "at_limit": ("vessel",), "lyapunov": (),
         "lyapunov_rate_bound": (),
+        # relative_heading only: the filter (3.188) per vessel, (psi_ci, psi_ci_dot, psi_ci_ddot)
+        "psi_c": ("vessel", "filter_state"), "psi_r": ("vessel",), "sigma3": (),
     }
 
     def reference_path(self):
