@@ -13,12 +13,18 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
 def as_array(x):
-    """x as an array: NumPy and JAX arrays (and tracers) unchanged, anything else np.asarray."""
-    return x if isinstance(x, (np.ndarray, jax.Array)) else np.asarray(x)
+    """x as an array: NumPy and JAX arrays (and tracers) unchanged; a number or sequence
+    np.asarray, or jnp.asarray when it holds a JAX array (a tracer under jit or vmap)."""
+    if isinstance(x, (np.ndarray, jax.Array)):
+        return x
+    if any(isinstance(v, jax.Array) for v in jax.tree_util.tree_leaves(x)):
+        return jnp.asarray(x)
+    return np.asarray(x)
 
 
 def array_field(**kwargs):

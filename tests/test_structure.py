@@ -102,3 +102,13 @@ def test_numeric_fields_are_array_leaves_however_given():
     gain(d)
     gain(eqx.tree_at(lambda x: x.mu_theta, d, np.asarray(0.5)))
     assert len(traces) == 1
+
+
+def test_a_field_given_tracers_is_built_under_jit():
+    from formation_jax.paths import SineWave
+
+    @jax.jit
+    def position(x0):
+        return SineWave(amplitude=100.0, wavelength=800.0, offset=(x0, 100.0)).position(jnp.asarray(0.0))
+
+    np.testing.assert_allclose(np.asarray(position(5.0)), [5.0, 100.0])

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import ConfigError
-from .matrices import check_hurwitz, check_psd, check_spd, lyapunov_P
-from .numbers import _shape_str, parse_array, parse_number
+from .matrices import check_hurwitz, check_psd, check_spd
+from .numbers import _shape_str, parse_array
 from .section import MISSING as _MISSING, Section
 
 def build_vessels(sec: Section, r_default=None):
