@@ -310,9 +310,9 @@ def test_help_imports_no_jax():
     assert "formation-jax tune" in r.stdout
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("command", ["run", "reproduce", "validate", "show", "plot", "compare", "animate", "stiffness",
                                      "montecarlo", "sweep", "sensitivity", "tune"])
-@pytest.mark.unit
 def test_every_option_has_help_and_tune_shows_its_default(command):
     from formation_jax.cli import build_parser
 
