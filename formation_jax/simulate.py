@@ -19,10 +19,6 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-if TYPE_CHECKING:
-    from .closed_loop import Observation
-    from .metrics import Outcomes, SafetySummary
-
 EXPLICIT_SOLVERS = ("Tsit5", "Dopri5", "Dopri8", "Heun", "Bosh3")
 IMPLICIT_SOLVERS = ("Kvaerno3", "Kvaerno4", "Kvaerno5")
 # Linearly implicit (formation_jax/solvers): one Jacobian and one LU per step, no root finder.
@@ -31,6 +27,10 @@ SOLVERS = EXPLICIT_SOLVERS + IMPLICIT_SOLVERS + ROSENBROCK_SOLVERS
 ROOT_FINDERS = ("Chord", "VeryChord", "Newton")
 # The [simulation] keys that set the Kvaerno stages' root finder (an error with a Rosenbrock solver).
 ROOT_FINDER_KEYS = ("root_finder", "root_find_max_steps", "newton_rtol", "newton_atol")
+
+if TYPE_CHECKING:
+    from .closed_loop import Observation
+    from .metrics import Outcomes, SafetySummary
 
 
 class SolverSettings(eqx.Module):
