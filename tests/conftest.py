@@ -4,8 +4,8 @@ unit tier's guard.
 Tiers: `-m unit` (no solve: the every-edit tier, under a minute), the default suite
 (scripts/test.sh: `-m "not heavy"`, `slow` included), `-m heavy`. A test marked `unit`
 that reaches simulate.integrate (the package's one diffeqsolve) fails with "a unit test
-ran a solve". FORMATION_JAX_NO_SOLVE=1 puts every test under that guard (how the unit
-tests were found: those that pass under it).
+ran a solve". FORMATION_JAX_NO_SOLVE=1 puts every test under that guard, module
+fixtures included (a way to find more candidates for the tier: the tests that pass under it).
 """
 
 import os
