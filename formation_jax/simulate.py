@@ -19,7 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-EXPLICIT_SOLVERS = ("Tsit5", "Dopri5", "Dopri8", "Heun", "Bosh3")
+# Vern6 / Vern7: Verner's efficient pairs (formation_jax/solvers/verner.py).
+EXPLICIT_SOLVERS = ("Tsit5", "Dopri5", "Dopri8", "Vern6", "Vern7", "Heun", "Bosh3")
+VERNER_SOLVERS = ("Vern6", "Vern7")
 IMPLICIT_SOLVERS = ("Kvaerno3", "Kvaerno4", "Kvaerno5")
 # Linearly implicit (formation_jax/solvers): one Jacobian and one LU per step, no root finder.
 ROSENBROCK_SOLVERS = ("Rodas5P", "Rodas4", "Ros3P")
@@ -57,6 +59,10 @@ class SolverSettings(eqx.Module):
             from .solvers import TABLEAUX, Rosenbrock
 
             return Rosenbrock(TABLEAUX[self.solver])
+        if self.solver in VERNER_SOLVERS:
+            from .solvers.verner import VERNER
+
+            return VERNER[self.solver]()
         cls = getattr(diffrax, self.solver)
         if self.solver in IMPLICIT_SOLVERS:
             tol = dict(rtol=self.newton_rtol, atol=self.newton_atol)
