@@ -58,8 +58,8 @@ HS = T1 / np.array([40, 57, 80, 113])  # errors 1e-8 .. 1e-11, above the float64
 
 @pytest.mark.parametrize("name", sorted(VERNER))
 def test_order_of_convergence_over_fixed_steps(name):
-    """Measured order: Vern7 within 0.3 of 7. Vern6 reads 6.9-7.2 here, one above its nominal
-    6: Verner's "efficient" pairs make the principal (order p + 1) error coefficients tiny
+    """Measured order: Vern7 7.1 (within 0.3 of 7). Vern6 reads 6.35 here (6.9-7.2 on scalar
+    problems), above its nominal 6: Verner's "efficient" pairs make the principal (order p + 1) error coefficients tiny
     (Vern6: b.c^6 - 1/7 = -8e-7), so the order-6 term stays below the order-7 one down to the
     float64 floor. A wrong coefficient drops the
     order to 1-5 (test_a_perturbed_weight_is_caught)."""
