@@ -18,6 +18,7 @@ and prints a Markdown table per design:
 
     flock /tmp/bench.lock taskset -c 1 python benchmarks/bench_work_precision.py              # both designs
     flock /tmp/bench.lock taskset -c 1 python benchmarks/bench_work_precision.py --quick      # N = 50, 1 round
+    python benchmarks/bench_work_precision.py --plot-only                                   # redraw, print tables
     ... --design design1 --tols 1e-5 1e-6 1e-7 --solvers Tsit5 Vern6
 """
 
@@ -189,18 +190,27 @@ def main():
     ap.add_argument("--lsoda-n", type=int, default=5, help="starts for Design 2's scipy LSODA row")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--plot-only", action="store_true", help="redraw work_precision.png from the JSON files")
     a = ap.parse_args()
     if a.quick:
         a.tols, a.n, a.rounds = [1e-5, 1e-6, 1e-7], 50, 1
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    results = []
-    for design in (("design1", "design2") if a.design == "both" else (a.design,)):
+    designs = ("design1", "design2") if a.design == "both" else (a.design,)
+    for design in designs if not a.plot_only else ():
         meta, rows = run_design(design, a)
         meta.update(date=started, command="python " + " ".join(sys.argv), load=os.getloadavg(),
                     affinity=sorted(os.sched_getaffinity(0)))
         (HERE / f"results_work_precision_{design}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
-        results.append((meta, rows))
         print(table(meta, rows), flush=True)
+    # the diagram holds every design measured so far (one JSON file each)
+    results = []
+    for design in ("design1", "design2"):
+        f = HERE / f"results_work_precision_{design}.json"
+        if f.exists():
+            j = json.loads(f.read_text())
+            results.append((j["meta"], j["rows"]))
+            if a.plot_only:
+                print(table(j["meta"], j["rows"]))
     plot(results)
     print("wrote results_work_precision_*.json and work_precision.png")
 
