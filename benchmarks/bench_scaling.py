@@ -13,6 +13,14 @@ and the compiled executable's temporary memory per scenario (XLA memory analysis
     taskset -c 1 python benchmarks/bench_scaling.py                # full: N = 1..16384 at r = 3; r = 3..100 at N = 32
     taskset -c 1 python benchmarks/bench_scaling.py --quick
 Writes results_scaling.json and scaling.png.
+
+    flock /tmp/bench.lock taskset -c 1 python benchmarks/bench_scaling.py --fleets [--fleet-n 32] [--fleet-t 100]
+
+runs the fleet configs instead (configs/fleets/{line,vee,tree}_{10,30,100}.toml, each over
+0..--fleet-t s, final state only, N starts perturbed +-20 m / +-0.3 rad, jit(vmap(solve)) with
+the config's own solver and tolerances): scenarios per CPU second, steps per scenario, and the
+flops and transcendentals per evaluation of the compiled vector field of one scenario (XLA's
+cost analysis). Writes results_fleets.json and prints the Markdown table of RESULTS.md.
 """
 
 from __future__ import annotations
@@ -85,6 +93,62 @@ def measure(d, y0, N, t_final, reps, kinds):
     return out
 
 
+def vf_cost(d, y0):
+    """XLA's cost analysis of the compiled vector field of one scenario."""
+    y = {k: jnp.asarray(v) for k, v in y0.items()}
+    comp = jax.jit(lambda t, y: d.vector_field(t, y)).lower(jnp.asarray(1.0), y).compile()
+    ca = comp.cost_analysis()
+    ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+    return {"flops_per_eval": float(ca.get("flops", float("nan"))),
+            "transcendentals_per_eval": float(ca.get("transcendentals", float("nan"))),
+            "hlo_chars": len(comp.as_text())}
+
+
+def fleets(a):
+    from formation_jax.cases import load_scenario
+
+    rows = []
+    for kind in a.fleet_kinds:
+        for r in a.fleet_rs:
+            cfg = problem.ROOT / "configs" / "fleets" / f"{kind}_{r}.toml"
+            sc = load_scenario(cfg, [f"simulation.t_final={a.fleet_t}", f"simulation.dt_save={a.fleet_t}"])
+            d, st = sc.design, sc.settings
+            y0s = {k: jnp.asarray(v) for k, v in problem.starts(sc.y0, a.fleet_n).items()}
+            ts = jnp.asarray(sc.ts)
+
+            def one(y):
+                tr = simulate.solve(d, y, ts, st)
+                return tr.ys["eta"][-1], tr.num_steps, tr.success
+
+            f = jax.jit(jax.vmap(one))
+            t0 = time.perf_counter()
+            comp = f.lower(y0s).compile()
+            compile_s = time.perf_counter() - t0
+            _, steps, ok = jax.block_until_ready(comp(y0s))
+            cpus = []
+            for _ in range(a.fleet_reps):
+                c0 = time.process_time()
+                jax.block_until_ready(comp(y0s))
+                cpus.append(time.process_time() - c0)
+            row = {"config": f"fleets/{kind}_{r}", "r": r, "N": a.fleet_n, "t_final": a.fleet_t, "solver": st.solver,
+                   "tol": st.rtol, "per_cpu_s": a.fleet_n / float(np.median(cpus)), "steps_mean": float(np.mean(steps)),
+                   "steps_max": int(np.max(steps)), "all_ok": bool(np.all(ok)), "compile_s": compile_s, **vf_cost(d, sc.y0)}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load": os.getloadavg(),
+            "affinity": sorted(os.sched_getaffinity(0)), "command": "python " + " ".join(sys.argv)}
+    Path(a.fleet_json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    print(f"\n{meta['date']}, load {meta['load'][0]:.1f}, `{meta['command']}`\n")
+    print("| config | r | scenarios per CPU-s | steps mean (max) | flops / evaluation | flops / (evaluation x r) "
+          "| transcendentals / evaluation | compiled vector field [chars of HLO] | compile [s] |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for x in rows:
+        print(f"| {x['config']} | {x['r']} | {x['per_cpu_s']:.1f} | {x['steps_mean']:.0f} ({x['steps_max']}) | "
+              f"{x['flops_per_eval']:.0f} | {x['flops_per_eval'] / x['r']:.0f} | {x['transcendentals_per_eval']:.0f} | "
+              f"{x['hlo_chars']} | {x['compile_s']:.1f} |")
+    print(f"wrote {a.fleet_json}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--t-final", type=float, default=200.0)
@@ -94,7 +158,16 @@ def main():
     ap.add_argument("--vmap-max", type=int, default=4096, help="largest N for the vmap variant")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", default=str(HERE / "results_scaling.json"))
+    ap.add_argument("--fleets", action="store_true", help="the fleet configs instead (module docstring)")
+    ap.add_argument("--fleet-kinds", nargs="+", default=["line", "vee", "tree"])
+    ap.add_argument("--fleet-rs", type=int, nargs="+", default=[10, 30, 100])
+    ap.add_argument("--fleet-n", type=int, default=32)
+    ap.add_argument("--fleet-t", type=float, default=100.0)
+    ap.add_argument("--fleet-reps", type=int, default=2)
+    ap.add_argument("--fleet-json", default=str(HERE / "results_fleets.json"))
     a = ap.parse_args()
+    if a.fleets:
+        return fleets(a)
     if a.quick:
         a.sizes, a.rs, a.n_for_r, a.t_final = [1, 16, 256, 1024], [3, 10, 30], 64, 100.0
     rows = []
