@@ -214,13 +214,17 @@ def compute(source, indices, base: Base, engine: Engine, on_block=None, timing=N
     timing = {} if timing is None else timing
     for lo in range(0, len(indices), engine.block):
         idx = indices[lo : lo + engine.block]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         static, arrays, y, rows, errors = build_block(source, idx, base)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         out = engine.solve(static, combine, arrays, y)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         timing["build_s"] = timing.get("build_s", 0.0) + t1 - t0
         timing["solve_s"] = timing.get("solve_s", 0.0) + t2 - t1
+        # CPU seconds of this process beside the wall seconds: on a shared machine the wall
+        # clock counts the other jobs too (benchmarks/RESULTS.md, "The study gap")
+        timing["build_cpu_s"] = timing.get("build_cpu_s", 0.0) + c1 - c0
+        timing["solve_cpu_s"] = timing.get("solve_cpu_s", 0.0) + c2 - c1
         timing["scenarios"] = timing.get("scenarios", 0) + len(idx)
         tab = block_table(source, idx, rows, errors, out)
         if on_block is not None:
@@ -257,14 +261,15 @@ def run_source(source, base: Base, engine: Engine, store=None, chunk: int = 64, 
 
     procs = processes or Processes()
     N = source.n
-    t0 = time.perf_counter()
-    timing = {"build_s": 0.0, "solve_s": 0.0, "scenarios": 0}
+    t0, c0 = time.perf_counter(), time.process_time()
+    timing = {"build_s": 0.0, "solve_s": 0.0, "build_cpu_s": 0.0, "solve_cpu_s": 0.0, "scenarios": 0}
     design = base.scenario.design_name
     if store is None:
         bar = Solving(progress, N, 0, desc, design)
         tabs = list(compute(source, range(N), base, engine, on_block=bar.update, timing=timing))
         bar.close()
         timing["compute_s"] = time.perf_counter() - t0
+        timing["compute_cpu_s"] = time.process_time() - c0
         return concat_tables(tabs), timing
     C = store.chunk
     n_chunks = (N + C - 1) // C
@@ -284,6 +289,7 @@ def run_source(source, base: Base, engine: Engine, store=None, chunk: int = 64, 
                 store.write_chunk(int(c), concat_tables(pending.pop(int(c))))
     bar.close()
     timing["compute_s"] = time.perf_counter() - t0
+    timing["compute_cpu_s"] = time.process_time() - c0
     procs.barrier("chunks")
     if procs.index != 0:
         return None, timing

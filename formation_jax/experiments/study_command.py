@@ -109,7 +109,7 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
         ident = identity("montecarlo", cfg, n=study.n, seed=study.seed, width=study.width)
         store = StudyDir(out, ident, chunk or study.chunk, kind="Monte Carlo study", command="montecarlo",
                          overwrite=overwrite).open(procs)
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     table, timing = run_source(source, base, engine, store, processes=procs, progress=progress, desc="montecarlo")
     if table is None:
         return None
@@ -133,8 +133,14 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
             writing.step("report.md, figures")
         writing.close()
         timing["outputs_s"] = time.perf_counter() - t_start - timing["compute_s"]
+        timing["outputs_cpu_s"] = time.process_time() - c_start - timing["compute_cpu_s"]
+        # the whole command's CPU time: everything this process did since it started
+        # (imports, checks and probes, engine, solves, outputs)
+        timing["command_cpu_s"] = time.process_time()
         rate = timing["scenarios"] / timing["compute_s"] if timing["compute_s"] > 0 else float("nan")
-        run = {**timing, "scenarios_per_s": rate, "devices": len(engine.devices), "processes": procs.count,
+        cpu = {f"scenarios_per_cpu_s_{k}": timing["scenarios"] / timing[f"{k}_cpu_s"] if timing[f"{k}_cpu_s"] > 0
+               else float("nan") for k in ("solve", "compute", "command")}
+        run = {**timing, "scenarios_per_s": rate, **cpu, "devices": len(engine.devices), "processes": procs.count,
                "block": engine.block, "mode": engine.mode, "note": "timings of process 0 and of this run only"}
         atomic_write_text(out / "run.json", json.dumps(run, indent=1) + "\n")
     return ds
