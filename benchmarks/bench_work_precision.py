@@ -163,6 +163,7 @@ def plot(results):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker  # noqa: F401
 
     fig, axes = plt.subplots(1, len(results), figsize=(6.2 * len(results), 4.8), squeeze=False)
     for ax, (meta, rows) in zip(axes[0], results):
@@ -176,6 +177,7 @@ def plot(results):
         ax.set(xlabel=xl, ylabel="max final position error [m]",
                title=f"{meta['design']}: work-precision, N = {meta['N']}, 0..{meta['t_final']:.0f} s")
         ax.grid(True, which="both", alpha=0.3)
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(HERE / "work_precision.png", dpi=110)
