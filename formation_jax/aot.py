@@ -114,11 +114,9 @@ def _write_atomic(path: Path, data: bytes):
 
 
 def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = None):
-    """The jax.export.Exported of `fn(*args, settings)` (which must return dicts, tuples
-    and arrays only; args = the tuple that `leaves`/`treedef` and `static` make up, e.g.
-    (design, y0, ts)) for this structure: from the cache folder if present, else traced,
-    exported and written there. `name` must name everything of `static` that the
-    treedef does not (aot.static_digest). Returns (exported, from_cache)."""
+    """The jax.export.Exported of `fn(design, y0, ts, settings)` (which must return
+    dicts, tuples and arrays only) for this structure: from the cache folder if
+    present, else traced, exported and written there. Returns (exported, from_cache)."""
     folder = (folder or cache_root()) / "exported"
     key = _key(name, treedef, leaves, settings)
     path = folder / f"{name}-{key}.bin"
@@ -129,32 +127,13 @@ def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = 
             path.unlink(missing_ok=True)
 
     def flat(*xs):
-        return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static), settings)
+        d, y, t = eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static)
+        return fn(d, y, t, settings)
 
     specs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
     exp = jax.export.export(jax.jit(flat))(*specs)
     _write_atomic(path, bytes(exp.serialize()))
     return exp, False
-
-
-def static_digest(*objs) -> str:
-    """A digest of what a traced function closes over beyond its inputs' structure: the
-    non-array leaves of pytrees (by repr; functions and classes by module and qualified
-    name, since their repr holds a memory address) and hashable parameters (`__hash__`
-    of e.g. experiments.batch.Constants is a content digest)."""
-    h = hashlib.sha256()
-
-    def name(x):
-        if callable(x) and hasattr(x, "__qualname__"):
-            return f"{getattr(x, '__module__', '')}.{x.__qualname__}"
-        return repr(x)
-
-    for o in objs:
-        leaves, treedef = jax.tree_util.tree_flatten(o)
-        h.update(str(treedef).encode())
-        for x in leaves:
-            h.update((f"{x.shape}{x.dtype}" if hasattr(x, "shape") and hasattr(x, "dtype") else name(x)).encode())
-    return h.hexdigest()[:16]
 
 
 def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(), folder: Path | None = None) -> Solved:

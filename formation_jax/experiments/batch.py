@@ -298,7 +298,6 @@ class Engine:
         self.safety = jnp.asarray(float(safety_distance))
         self.mesh = None
         self.sharding = None
-        self._exports = {}  # (input structure, shapes) -> jax.export.Exported of the block
         # lineax's linear solves (the implicit solvers' Newton steps) reject the manual-axis
         # shardings that shard_map puts on their operands (patrick-kidger/lineax#185): with an
         # implicit solver, each device gets its own committed copy of the same vmapped block.
@@ -329,38 +328,10 @@ class Engine:
             return jax.tree_util.tree_map(lambda x: x[:k], out)
         if self.sharding is not None:
             p, y = jax.device_put((p, y), self.sharding)
-            out = _block(base, p, y, self.ts, self.settings, vary, self.summary, self.safety, self.mesh, c)
         else:
-            out = self._exported_block(base, vary, p, y)
+            p, y = jax.device_put((p, y), self.devices[0])
+        out = _block(base, p, y, self.ts, self.settings, vary, self.summary, self.safety, self.mesh, c)
         return jax.tree_util.tree_map(lambda x: np.asarray(x)[:k], out)
-
-    def _exported_block(self, base, vary, params, y0s):
-        """One device: the block program exported once per structure and kept on disk
-        (aot.exported), so that a later process deserializes it instead of tracing the
-        whole study solve again (seconds of CPU per process; benchmarks/RESULTS.md, "The
-        study gap"), and XLA's compilation is a hit in the persistent cache. The same
-        program as `_block` (the same `_lanes`), so the table does not depend on it."""
-        from ..aot import exported, static_digest
-
-        args = (base, params, y0s, self.ts, self.safety)
-        dyn, static = eqx.partition(args, eqx.is_array)
-        leaves, treedef = jax.tree_util.tree_flatten(dyn)
-        leaves = [jax.device_put(jnp.asarray(x), self.devices[0]) for x in leaves]
-        key = (treedef, tuple((x.shape, x.dtype) for x in leaves), self.constants, vary)
-        exp = self._exports.get(key)
-        if exp is None:
-            name = "block-" + static_digest(static, vary, self.summary, self.constants, self.width)
-            exp, _ = exported(name, self._lanes_fn(vary), static, leaves, treedef, self.settings)
-            self._exports[key] = exp
-        return exp.call(*leaves)
-
-    def _lanes_fn(self, vary):
-        summary, constants = self.summary, self.constants
-
-        def fn(base, params, y0s, ts, safety, settings):
-            return _lanes(base, params, y0s, ts, settings, vary, summary, safety, constants)
-
-        return fn
 
 
 def concat(outs: list[dict]) -> dict:
