@@ -120,9 +120,12 @@ def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = 
     folder = (folder or cache_root()) / "exported"
     key = _key(name, treedef, leaves, settings)
     path = folder / f"{name}-{key}.bin"
+    if path in _LOADED:
+        return _LOADED[path], True
     if path.is_file():
         try:
-            return jax.export.deserialize(bytearray(path.read_bytes())), True
+            _LOADED[path] = jax.export.deserialize(bytearray(path.read_bytes()))
+            return _LOADED[path], True
         except Exception:  # noqa: BLE001 - a damaged or foreign artifact is rebuilt, never trusted
             path.unlink(missing_ok=True)
 
@@ -133,7 +136,15 @@ def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = 
     specs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
     exp = jax.export.export(jax.jit(flat))(*specs)
     _write_atomic(path, bytes(exp.serialize()))
+    _LOADED[path] = exp
     return exp, False
+
+
+# Artifacts this process has loaded or made, by path: a second run of the same structure in
+# one process (a study's K worst runs, `reproduce` over configs of one structure) calls the
+# same Exported, whose compiled executable JAX keeps, instead of deserializing it again and
+# loading XLA's executable from the persistent cache once more.
+_LOADED: dict = {}
 
 
 def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(), folder: Path | None = None) -> Solved:
