@@ -14,6 +14,11 @@ solve (deserialize + compile-from-cache + run), the diagnostics (dataset, metric
 writing (NetCDF, JSON, figures).
 
     taskset -c 1 python benchmarks/bench_startup.py [--configs configs/design1_case1.toml ...] [--json FILE]
+    python benchmarks/bench_startup.py --structures     # no solve: which configs share one exported solve
+
+`--structures` builds every Design 1/2 thesis config and prints the key of its exported `run`
+solve (aot.py: the design's pytree structure and static fields, the leaves' shapes, the solver
+settings): configs with the same key share one trace, export and XLA compilation.
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 CHAPTER3 = [f"configs/design{d}_case{c}.toml" for d, c in ((1, 1), (1, 2), (1, 3), (2, 1), (3, 1), (3, 2))]
+# every Design 1/2 thesis config (Chapter 3 cases and Chapter 4 fault cases)
+DESIGN12 = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "configs").glob("design[12]_*.toml"))
 
 PHASES = r"""
 import json, sys, time
@@ -60,11 +67,42 @@ def timed(cmd, env):
     return dt, r.stdout
 
 
+def structures(configs):
+    """The exported-solve key of each config, and what separates configs of one design."""
+    import equinox as eqx
+    import jax
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    sys.path.insert(0, str(ROOT))
+    from formation_jax import aot
+    from formation_jax.cases import load_scenario
+
+    print("| config | key | output times | leaves | faults | path | Schedule static fields (formation, speed) |")
+    print("|---|---|---|---|---|---|---|")
+    for cfg in configs:
+        sc = load_scenario(ROOT / cfg)
+        dyn, _ = eqx.partition((sc.design, sc.y0, np.asarray(sc.ts, float)), eqx.is_array)
+        leaves, treedef = jax.tree_util.tree_flatten(dyn)
+        key = aot._key("run", treedef, [jax.numpy.asarray(x) for x in leaves], sc.settings)
+        d = sc.design
+        faults = ", ".join(type(f).__name__ for f in d.faults.items) or "none"
+        text = str(treedef)
+        import re
+
+        paths = sorted(set(re.findall(r"CustomNode\((Ellipse|SineWave|Line|Circle|Straight)\[", text)))
+        scheds = re.findall(r"Schedule\[\(Missing, (\d+)\)\]", text)
+        print(f"| {cfg} | {key[:8]} | {len(sc.ts)} | {len(leaves)} | {faults} | {', '.join(paths)} | {', '.join(scheds)} |")
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--configs", nargs="+", default=CHAPTER3)
+    ap.add_argument("--configs", nargs="+", default=DESIGN12)
     ap.add_argument("--json", default=str(HERE / "results_startup.json"))
+    ap.add_argument("--structures", action="store_true", help="only print which configs share an exported solve")
     args = ap.parse_args()
+    if args.structures:
+        return structures(args.configs)
     rows = []
     for cfg in args.configs:
         with tempfile.TemporaryDirectory() as tmp:
