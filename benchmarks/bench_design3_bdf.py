@@ -6,6 +6,9 @@ In one process, interleaved rounds (only same-run ratios count on a shared machi
   fj[NAME]         formation_jax.simulate.simulate with the implicit-solver setting NAME
                    (solver, root finder, Newton tolerance, PID coefficients; SETTINGS below;
                    rodas*: the Rosenbrock solvers of formation_jax/solvers, issue 17)
+Time: the wall time and the CPU time of the process (time.process_time) of every round; on a
+shared core the CPU time is the robust one (the wall time counts the other processes' slices
+too), so the speed-ups are given for both (median of the rounds).
 Accuracy: max deviation of the vessels' positions at the saved times from scipy Radau at
 rtol = atol = 1e-10 (computed once, cached beside this script as an .npz).
 
@@ -53,8 +56,10 @@ SETTINGS = {
     # Rosenbrock (formation_jax/solvers, issue 17): no root finder
     "rodas5p": dict(solver="Rodas5P", rtol=1e-6, atol=1e-6, max_steps=200_000, pcoeff=0.3, icoeff=0.4),
     "rodas5p_1e-5": dict(solver="Rodas5P", rtol=1e-5, atol=1e-5, max_steps=200_000, pcoeff=0.3, icoeff=0.4),
+    "rodas5p_2e-5": dict(solver="Rodas5P", rtol=2e-5, atol=2e-5, max_steps=200_000, pcoeff=0.3, icoeff=0.4),
     "rodas5p_1e-4": dict(solver="Rodas5P", rtol=1e-4, atol=1e-4, max_steps=200_000, pcoeff=0.3, icoeff=0.4),
     "rodas4": dict(solver="Rodas4", rtol=1e-6, atol=1e-6, max_steps=200_000, pcoeff=0.3, icoeff=0.4),
+    "rodas4_1e-5": dict(solver="Rodas4", rtol=1e-5, atol=1e-5, max_steps=200_000, pcoeff=0.3, icoeff=0.4),
 }
 
 
@@ -77,8 +82,9 @@ def main():
     x0, unravel = ravel_pytree(y0)
     f = jax.jit(lambda t, x: ravel_pytree(d.vector_field(t, unravel(x)))[0])
     J = jax.jit(lambda t, x: jax.jacfwd(lambda z: ravel_pytree(d.vector_field(t, unravel(z)))[0])(x))
-    fn = lambda t, x: np.asarray(f(t, x))  # noqa: E731
-    jn = lambda t, x: np.asarray(J(t, x))  # noqa: E731
+    # float(t): solve_ivp passes numpy scalars; one signature, so the warm-up below compiles the one used
+    fn = lambda t, x: np.asarray(f(float(t), x))  # noqa: E731
+    jn = lambda t, x: np.asarray(J(float(t), x))  # noqa: E731
     fn(0.0, np.asarray(x0)), jn(0.0, np.asarray(x0))
     meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "t_final": a.t_final,
             "load_start": os.getloadavg()[0], "command": "python " + " ".join(sys.argv)}
@@ -123,19 +129,24 @@ def main():
 
         systems[f"fj[{name}]"] = run
     times = {k: [] for k in systems}
+    cpus = {k: [] for k in systems}
     outs = {}
     for rnd in range(a.rounds):
         for k, fn_ in systems.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             outs[k] = fn_()
             times[k].append(time.perf_counter() - t0)
-        print(f"round {rnd + 1}: " + ", ".join(f"{k} {times[k][-1]:.2f} s" for k in systems), flush=True)
+            cpus[k].append(time.process_time() - c0)
+        print(f"round {rnd + 1}: " + ", ".join(f"{k} {times[k][-1]:.2f} s ({cpus[k][-1]:.2f} CPU-s)" for k in systems),
+              flush=True)
     rows = []
     t_bdf = float(np.median(times["scipy_bdf"]))
+    c_bdf = float(np.median(cpus["scipy_bdf"]))
     for k in systems:
         o = outs[k]
-        med = float(np.median(times[k]))
-        row = {"system": k, "wall_s": med, "speedup_vs_bdf": t_bdf / med, "max_position_dev_m": dev(o["eta"])}
+        med, cmed = float(np.median(times[k])), float(np.median(cpus[k]))
+        row = {"system": k, "wall_s": med, "speedup_vs_bdf": t_bdf / med, "cpu_s": cmed,
+               "speedup_vs_bdf_cpu": c_bdf / cmed, "max_position_dev_m": dev(o["eta"])}
         row.update({kk: v for kk, v in o.items() if kk != "eta"})
         if o.get("steps"):
             row["rejected_fraction"] = o["rejected"] / o["steps"]
@@ -143,14 +154,15 @@ def main():
         rows.append(row)
     meta["load_end"] = os.getloadavg()[0]
     print()
-    print(f"| system | wall [s] (median of {a.rounds}) | speed-up vs BDF | steps (rejected) | max position dev. "
-          "vs Radau 1e-10 [m] | compile [s] |")
-    print("|---|---|---|---|---|---|")
+    print(f"| system | wall [s] (median of {a.rounds}) | CPU [s] | speed-up vs BDF (wall; CPU) | steps (rejected) | "
+          "max position dev. vs Radau 1e-10 [m] | compile [s] |")
+    print("|---|---|---|---|---|---|---|")
     for row in rows:
         stp = f"{row['steps']} ({row['rejected']}, {row['rejected_fraction']:.0%})" if row.get("steps") else (
             f"nfev {row['nfev']}, njev {row['njev']}, nlu {row['nlu']}")
         comp = f"{row['compile_s']:.0f}" if row.get("compile_s") else "-"
-        print(f"| {row['system']} | {row['wall_s']:.2f} | {row['speedup_vs_bdf']:.2f} | {stp} | "
+        print(f"| {row['system']} | {row['wall_s']:.2f} | {row['cpu_s']:.2f} | {row['speedup_vs_bdf']:.2f}; "
+              f"{row['speedup_vs_bdf_cpu']:.2f} | {stp} | "
               f"{row['max_position_dev_m']:.1e} | {comp} |")
     print(f"load average: {meta['load_start']:.1f} at start, {meta['load_end']:.1f} at end")
     meta["case"] = a.case

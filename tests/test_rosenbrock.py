@@ -216,16 +216,8 @@ def test_design3_cases_agree_with_the_radau_reference(design3_run):
     headings 1e-4 rad, theta 5e-3; references: scipy Radau at 1e-10 (benchmarks/make_design3_reference.py)."""
     case, sc, traj, out = design3_run
     ref = _reference(case)
-    ys = {k: np.asarray(v) for k, v in traj.ys.items()}
     assert bool(traj.success)
-    assert np.max(np.abs(ys["eta"][..., :2] - ref["eta"][..., :2])) < 5e-3
-    assert np.max(np.abs(ys["zeta"][:, :2] - ref["zeta"][:, :2])) < 5e-3
-    assert np.max(np.abs(ys["eta"][..., 2] - ref["eta"][..., 2])) < 1e-4
-    assert np.max(np.abs(ys["zeta"][:, 2] - ref["zeta"][:, 2])) < 1e-4
-    assert np.max(np.abs(ys["theta"] - ref["theta"])) < 5e-3
-    for k in ref:
-        scale = np.max(np.abs(ref[k])) + 1.0
-        assert np.max(np.abs(ys[k] - ref[k])) < 1e-5 * scale, k
+    _assert_within_tolerance(traj.ys, ref, 1e-6)
     # the accumulators do not change the steps: the plain solve's step count
     assert int(traj.num_rejected_steps) < 0.1 * int(traj.num_steps)
     assert np.isfinite(float(out.sync_energy)) and float(out.sync_energy) > 0
@@ -253,6 +245,71 @@ def test_design3_outcome_gradients_forward_reverse_and_central_differences():
             assert abs(float(r.gradient[path]) - fd) <= 1e-4 * abs(fd), (mode, path, float(r.gradient[path]), fd)
         assert float(res["forward"].gradient[path]) == pytest.approx(float(res["reverse"].gradient[path]), rel=1e-6)
     assert res["forward"].value == pytest.approx(res["reverse"].value, rel=1e-10)
+
+
+# The Kvaerno5 reference of the issue: the same config, Kvaerno5 + Newton at rtol = atol = 1e-10.
+KVAERNO5_1E10 = ("simulation.solver=Kvaerno5", 'simulation.root_finder="Newton"', "simulation.rtol=1e-10",
+                 "simulation.atol=1e-10", "simulation.newton_rtol=1e-6", "simulation.newton_atol=1e-6",
+                 "simulation.max_steps=1000000")
+
+
+@pytest.fixture(scope="module", params=[1, 2])
+def design3_config_and_kvaerno(request):
+    """D3-1 / D3-2 through `pipeline.run` twice: as configured (Rodas5P, rtol = atol = 1e-5,
+    every 1 s) and with the Kvaerno5 reference settings (KVAERNO5_1E10)."""
+    from formation_jax.cases import load_scenario
+    from formation_jax.pipeline import run
+
+    cfg = ROOT / "configs" / f"design3_case{request.param}.toml"
+    ours, ref = load_scenario(cfg), load_scenario(cfg, KVAERNO5_1E10)
+    return request.param, (ours, run(ours)), (ref, run(ref))
+
+
+def _assert_within_tolerance(ys, ref, rtol):
+    """Saved states (dicts of arrays with the time axis first) within the error rtol = atol implies:
+    positions 5e-3 m (5e-6 of the ~1 km scale at 1e-6, measured 1.3e-3 m at 1e-5), headings 1e-4 rad,
+    theta 5e-3, and every state within 10 rtol of its own scale (+1)."""
+    ys = {k: np.asarray(v) for k, v in ys.items()}
+    ref = {k: np.asarray(v) for k, v in ref.items()}
+    assert set(ys) == set(ref)
+    assert np.max(np.abs(ys["eta"][..., :2] - ref["eta"][..., :2])) < 5e-3
+    assert np.max(np.abs(ys["zeta"][:, :2] - ref["zeta"][:, :2])) < 5e-3
+    assert np.max(np.abs(ys["eta"][..., 2] - ref["eta"][..., 2])) < 1e-4
+    assert np.max(np.abs(ys["zeta"][:, 2] - ref["zeta"][:, 2])) < 1e-4
+    assert np.max(np.abs(ys["theta"] - ref["theta"])) < 5e-3
+    for k in ref:
+        assert ys[k].shape == ref[k].shape, k
+        scale = np.max(np.abs(ref[k])) + 1.0
+        assert np.max(np.abs(ys[k] - ref[k])) < 10 * rtol * scale, (k, np.max(np.abs(ys[k] - ref[k])), scale)
+
+
+# The thesis-criteria rows (cases.design3.THESIS) of a Rodas5P run at 1e-5 and of Kvaerno5 at 1e-10
+# differ by at most (measured, D3-1: z1 6.2e-4 m, zeta3_tilde 5.2e-6 rad, e and s 5e-5 m): the
+# |z_1| and zeta3_tilde floors at the end are the integration error, ~1e-9 at 1e-10.
+ROWS_TOL = {"z1_inf_end_max": 2e-3, "zeta3_tilde_end_max": 2e-5, "cross_track_end_max": 2e-3,
+            "along_track_end_max": 2e-3, "frame_travel_before_coordination_m": 2e-3,
+            "max_abs_sway_after_coordination": 1e-4}
+
+
+@pytest.mark.slow
+def test_design3_config_agrees_with_kvaerno5_at_1e10_and_the_thesis_rows_are_unchanged(design3_config_and_kvaerno):
+    """The configs' Rodas5P run (rtol = atol = 1e-5, saved every 1 s over 1200 s) against Kvaerno5 at
+    1e-10 (which is 1.2e-6 m off scipy's Radau at 1e-10 on D3-1): every saved state within the error
+    the tolerance implies (`_assert_within_tolerance`), and the summary's thesis-criteria rows the
+    same: the quantities, the thesis's values, the verdicts (all met), the measured values within ROWS_TOL."""
+    from formation_jax.cases import design3 as case3
+    from formation_jax.summary import threshold_rows
+
+    case, (sc, res), (sc_ref, ref) = design3_config_and_kvaerno
+    assert sc.settings.solver == "Rodas5P" and sc_ref.settings.solver == "Kvaerno5" and sc_ref.settings.rtol == 1e-10
+    assert res.metrics["solver"]["success"] and ref.metrics["solver"]["success"]
+    _assert_within_tolerance(res.trajectory.ys, ref.trajectory.ys, sc.settings.rtol)
+    ours, theirs = threshold_rows(sc, res.metrics), threshold_rows(sc_ref, ref.metrics)
+    assert len(ours) == len(case3.THESIS[sc.case]) > 0
+    for a, b in zip(ours, theirs):
+        assert a[:3] == b[:3] and a[4] == b[4] == "yes", (a, b)
+    for key in case3.THESIS[sc.case]:
+        assert abs(res.metrics[key] - ref.metrics[key]) <= ROWS_TOL[key], (case, key, res.metrics[key], ref.metrics[key])
 
 
 # ------------------------------------------------------------------ the config edge
@@ -309,3 +366,13 @@ def test_cli_exit_2_for_a_root_finder_with_rodas(capsys):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "Rosenbrock solver" in err[0]
+
+
+def test_cli_exit_2_for_an_unknown_solver_name(capsys):
+    from formation_jax.cli import main
+
+    code = main(["validate", str(ROOT / "configs" / "design3_case1.toml"), "--set", "simulation.solver=Rodas6"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "simulation.solver = 'Rodas6' is not valid; expected one of" in err[0]
+    assert "'Rodas5P'" in err[0] and "'Kvaerno5'" in err[0]
