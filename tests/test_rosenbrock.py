@@ -253,16 +253,19 @@ KVAERNO5_1E10 = ("simulation.solver=Kvaerno5", 'simulation.root_finder="Newton"'
                  "simulation.max_steps=1000000")
 
 
-@pytest.fixture(scope="module", params=[1, 2])
-def design3_config_and_kvaerno(request):
-    """D3-1 / D3-2 through `pipeline.run` twice: as configured (Rodas5P, rtol = atol = 1e-5,
-    every 1 s) and with the Kvaerno5 reference settings (KVAERNO5_1E10)."""
+@pytest.fixture(scope="module")
+def design3_config_and_kvaerno():
+    """D3-1 through `pipeline.run` twice: as configured (Rodas5P, rtol = atol = 1e-5, every 1 s)
+    and with the Kvaerno5 reference settings (KVAERNO5_1E10: 20058 steps, 319 rejected).
+    D3-2 is checked against scipy's Radau at 1e-10 instead (test_design3_cases_agree_with_the_radau_reference,
+    test_design3_config_agrees_with_the_radau_reference): Kvaerno5 at 1e-10 over its 1200 s is too slow for a
+    test (D3-2 takes ~5x D3-1's steps: Rodas5P 3200 against 665 at 1e-5; stopped unfinished here)."""
     from formation_jax.cases import load_scenario
     from formation_jax.pipeline import run
 
-    cfg = ROOT / "configs" / f"design3_case{request.param}.toml"
+    cfg = ROOT / "configs" / "design3_case1.toml"
     ours, ref = load_scenario(cfg), load_scenario(cfg, KVAERNO5_1E10)
-    return request.param, (ours, run(ours)), (ref, run(ref))
+    return 1, (ours, run(ours)), (ref, run(ref))
 
 
 def _assert_within_tolerance(ys, ref, rtol):
@@ -281,6 +284,22 @@ def _assert_within_tolerance(ys, ref, rtol):
         assert ys[k].shape == ref[k].shape, k
         scale = np.max(np.abs(ref[k])) + 1.0
         assert np.max(np.abs(ys[k] - ref[k])) < 10 * rtol * scale, (k, np.max(np.abs(ys[k] - ref[k])), scale)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", [1, 2])
+def test_design3_config_agrees_with_the_radau_reference(case):
+    """The configs' own settings (Rodas5P, rtol = atol = 1e-5) on D3-1 and D3-2 over 1200 s, saved
+    every 10 s, against scipy's Radau at 1e-10: within the error the tolerance implies (measured:
+    positions 1.3e-3 / 9.9e-4 m, headings 3.7e-5 / 6.3e-6 rad)."""
+    from formation_jax.cases import load_scenario
+    from formation_jax.simulate import simulate
+
+    sc = load_scenario(ROOT / "configs" / f"design3_case{case}.toml")
+    assert sc.settings.solver == "Rodas5P"
+    tr = simulate(sc.design, sc.y0, np.linspace(0.0, 1200.0, 121), sc.settings)
+    assert bool(tr.success) and int(tr.num_rejected_steps) < 0.1 * int(tr.num_steps)
+    _assert_within_tolerance(tr.ys, _reference(case), sc.settings.rtol)
 
 
 # The thesis-criteria rows (cases.design3.THESIS) of a Rodas5P run at 1e-5 and of Kvaerno5 at 1e-10
