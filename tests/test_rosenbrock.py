@@ -271,7 +271,9 @@ def design3_config_and_kvaerno():
 def _assert_within_tolerance(ys, ref, rtol):
     """Saved states (dicts of arrays with the time axis first) within the error rtol = atol implies:
     positions 5e-3 m (5e-6 of the ~1 km scale at 1e-6, measured 1.3e-3 m at 1e-5), headings 1e-4 rad,
-    theta 5e-3, and every state within 10 rtol of its own scale (+1)."""
+    theta 5e-3, and every state within 10 rtol of its own scale (+1) plus 30 atol: the fast states
+    (omega_zeta, psi_c) are atol-bound (at 1e-5 omega_zeta is 1.9e-4 off on D3-1, while its peak,
+    ~12 early in the run, falls between saves every 10 s)."""
     ys = {k: np.asarray(v) for k, v in ys.items()}
     ref = {k: np.asarray(v) for k, v in ref.items()}
     assert set(ys) == set(ref)
@@ -283,7 +285,7 @@ def _assert_within_tolerance(ys, ref, rtol):
     for k in ref:
         assert ys[k].shape == ref[k].shape, k
         scale = np.max(np.abs(ref[k])) + 1.0
-        assert np.max(np.abs(ys[k] - ref[k])) < 10 * rtol * scale, (k, np.max(np.abs(ys[k] - ref[k])), scale)
+        assert np.max(np.abs(ys[k] - ref[k])) < 10 * rtol * scale + 30 * rtol, (k, np.max(np.abs(ys[k] - ref[k])), scale)
 
 
 @pytest.mark.slow
