@@ -11,6 +11,9 @@
     fault_time = "faults[1].start"   # the parameter binned in the report (default: the first *.start)
     compare_healthy = false     # also solve each scenario without its faults (NAME_healthy,
                                 # NAME_vs_healthy columns; about twice the solve time)
+    rare = "min_distance_after_fault < 10"   # also estimate this small probability by subset
+                                # simulation (experiments.rare_study; --rare on the command line)
+    rare_n = 1000               # samples per subset level (default n; a multiple of 10, <= n)
 
     [[montecarlo.vary]]
     path = "initial.eta"        # any config path (formation_jax.config.paths; indices 1-based)
@@ -35,6 +38,8 @@ from __future__ import annotations
 
 import copy
 import json
+import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -69,6 +74,47 @@ class Item:
 
 
 @dataclass(frozen=True)
+class Rare:
+    """A rare event `metric < threshold` or `metric > threshold` (the [montecarlo] rare entry)."""
+
+    metric: str
+    op: str
+    threshold: float
+
+    @property
+    def text(self) -> str:
+        return f"{self.metric} {self.op} {self.threshold:g}"
+
+    @property
+    def sign(self) -> float:
+        """The response of subset simulation is sign * metric, the event response < sign * threshold."""
+        return 1.0 if self.op == "<" else -1.0
+
+
+_RARE = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*([<>])\s*([^<>=\s]+)\s*$")
+
+
+def parse_rare(text, where: str, metrics) -> Rare:
+    """'min_distance_after_fault < 10' -> Rare; one sentence naming `where` otherwise."""
+    example = "e.g. 'min_distance_after_fault < 10'"
+    if not isinstance(text, str):
+        raise ConfigError(f"{where} = {text!r} must be a text METRIC < NUMBER or METRIC > NUMBER, {example}")
+    m = _RARE.match(text)
+    if m is None:
+        raise ConfigError(f"{where} = {text!r} cannot be read; expected METRIC < NUMBER or METRIC > NUMBER, {example}")
+    name, op, num = m.groups()
+    try:
+        thr = float(num)
+    except ValueError:
+        thr = float("nan")
+    if not math.isfinite(thr):
+        raise ConfigError(f"{where} = {text!r}: the threshold {num!r} is not a finite number; {example}")
+    if name not in metrics:
+        raise ConfigError(f"{where} = {text!r}: {name!r} is not a metric; expected one of {', '.join(metrics)}")
+    return Rare(name, op, thr)
+
+
+@dataclass(frozen=True)
 class Study:
     seed: int
     n: int | None
@@ -81,6 +127,8 @@ class Study:
     fault_time: str | None = None
     compare_healthy: bool = False
     extra: dict = field(default_factory=dict)
+    rare: Rare | None = None
+    rare_n: int | None = None  # samples per subset level (default n)
 
     @property
     def columns(self) -> list[str]:
@@ -165,7 +213,8 @@ def parse_item(sec: Section, cfg: dict) -> Item:
     return Item(path, dist, tuple(shape), a=a, b=b, add=add, relative_to=rel, where=sec.where)
 
 
-def parse_study(cfg: dict, n: int | None = None, seed: int | None = None, require_items: bool = True) -> Study:
+def parse_study(cfg: dict, n: int | None = None, seed: int | None = None, require_items: bool = True,
+                rare: str | None = None, rare_n: int | None = None) -> Study:
     """Validate the [montecarlo] section of a parsed config (paths exist, bounds, distributions).
 
     The builder-level checks of the varied values (a vessel that does not exist, a gain
@@ -208,8 +257,30 @@ def parse_study(cfg: dict, n: int | None = None, seed: int | None = None, requir
     if ft is None:
         ft = next((it.path for it in items if it.path.startswith("faults") and it.path.endswith("start") and it.dist != "choice"), None)
     healthy = sec.boolean("compare_healthy", False)
+    rare_spec, rare_size = _parse_rare_entries(sec, healthy, rare, rare_n)
     sec.finish()
-    return Study(seed_v, n, tuple(items), sd, worst, wm, chunk, width, ft, healthy)
+    return Study(seed_v, n, tuple(items), sd, worst, wm, chunk, width, ft, healthy, rare=rare_spec, rare_n=rare_size)
+
+
+def _parse_rare_entries(sec: Section, healthy: bool, rare, rare_n):
+    """(Rare | None, samples per level | None) of montecarlo.rare / rare_n or --rare / --rare-n."""
+    from ..metrics import table as metric_table
+
+    in_file = sec.raw("rare") if sec.has("rare") else None  # read (so known) even when --rare replaces it
+    text, where = (rare, "--rare") if rare is not None else (in_file, "montecarlo.rare")
+    size_where = "--rare-n" if rare_n is not None else "montecarlo.rare_n"
+    n_file = sec.number("rare_n", None, integer=True) if sec.has("rare_n") else None
+    rare_n = n_file if rare_n is None else rare_n
+    if text is None:
+        if rare_n is not None:
+            raise ConfigError(f"{size_where} = {rare_n} is given without a rare event; add --rare 'METRIC < NUMBER' "
+                              "(or montecarlo.rare)")
+        return None, None
+    spec = parse_rare(text, where, metric_table.columns(healthy))
+    if rare_n is not None and (not isinstance(rare_n, int) or isinstance(rare_n, bool) or rare_n < 20 or rare_n % 10):
+        raise ConfigError(f"{size_where} = {rare_n!r} samples per subset level must be a whole multiple of 10, at least 20 "
+                          "(p0 = 0.1 of them seed the next level's chains)")
+    return spec, rare_n
 
 
 # -------------------------------------------------------------------- draws
