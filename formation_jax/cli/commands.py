@@ -222,12 +222,17 @@ def cmd_montecarlo(args):
     out = Path(args.out)
     ds = montecarlo(args.config, args.n, out, chunk=args.chunk, seed=args.seed, overrides=args.set,
                     progress=not args.quiet, worst=args.worst, worst_metric=args.worst_metric, report=not args.no_report,
-                    overwrite=args.overwrite)
+                    overwrite=args.overwrite, rare=args.rare, rare_n=args.rare_n)
     if ds is None:  # another process of a multi-process run: process 0 writes the outputs
         return EXIT_OK
     n, ok = ds.sizes["scenario"], int(ds["success"].values.sum())
     k = int(np.nansum(ds["collision"].values > 0.5))
     print(f"{n} scenarios, {ok} solved, {n - ok} failed; {k} of {ok} collide (safety distance {ds.attrs['safety_distance']:g} m)")
+    if "rare" in ds.attrs:
+        r = json.loads(ds.attrs["rare"])
+        print(f"P({r['event']}) = {r['p']:.3g} (95 % interval {r['lo']:.3g} to {r['hi']:.3g}, coefficient of variation "
+              f"{r['cov']:.2f}) from {r['solves']} solves by subset simulation; plain sampling: {r['plain']['k']} of "
+              f"{r['plain']['n']}; rare.json")
     print(f"wrote {out}/scenarios.csv, scenarios.nc" + ("" if args.no_report else ", report.md") + " and the worst runs in worst/")
     return EXIT_OK
 

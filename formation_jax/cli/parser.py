@@ -146,6 +146,12 @@ def _study_parsers(sub):
     m.add_argument("--seed", type=int, help="override montecarlo.seed")
     m.add_argument("--worst", type=int, help="K: re-run and keep the K worst scenarios (default: montecarlo.worst)")
     m.add_argument("--worst-metric", help="the metric that ranks the worst scenarios (default: montecarlo.worst_metric)")
+    m.add_argument("--rare", metavar="'METRIC < X'",
+                   help="also estimate P(METRIC < X) (or >) by subset simulation, for probabilities too small to "
+                        "sample (default: montecarlo.rare; docs/worst_case.md)")
+    m.add_argument("--rare-n", type=int, metavar="N",
+                   help="samples per subset level, a multiple of 10 (default: montecarlo.rare_n, else --n; level 1 is "
+                        "the first N scenarios of the study)")
     m.add_argument("--no-report", action="store_true", help="write the table and the worst runs but no report.md")
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.add_argument("--overwrite", action="store_true",

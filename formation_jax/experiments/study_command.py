@@ -29,7 +29,7 @@ from .runner import MonteCarloSource, check_study, engine_for, run_source, to_da
 from .study_spec import Study, parse_study
 from .study_store import StudyDir, atomic_write_bytes, atomic_write_text
 
-REPORT_ONLY = ("n", "chunk", "worst", "worst_metric", "fault_time")
+REPORT_ONLY = ("n", "chunk", "worst", "worst_metric", "fault_time", "rare", "rare_n")  # rare: its own folder
 
 
 
@@ -68,12 +68,21 @@ def worst_indices(ds, metric: str, k: int) -> list[int]:
     return [int(i) for i in idx[order][:k]]
 
 
-def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric=None):
+def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric=None, rare=None, rare_n=None):
     """Load, validate the study and build the probe scenarios: every check before any solve."""
     cfg, text = load(config, overrides)
-    study = parse_study(cfg, n=n, seed=seed)
+    study = parse_study(cfg, n=n, seed=seed, rare=rare, rare_n=rare_n)
     if study.n is None:
         raise ConfigError("the number of scenarios is not given; pass --n N or write n = ... in [montecarlo]")
+    if study.rare is not None:
+        size = study.rare_n or study.n
+        where = "--rare-n" if study.rare_n else "--n"
+        if size > study.n:
+            raise ConfigError(f"--rare-n {size} is more than the study's n = {study.n}: level 1 of the subset "
+                              "simulation is the first rare_n scenarios of the plain study; raise --n or lower --rare-n")
+        if size < 20 or size % 10:
+            raise ConfigError(f"{where} {size}: with --rare the samples per subset level must be a whole multiple of "
+                              "10, at least 20 (p0 = 0.1 of them seed the next level's chains); pass --rare-n")
     if worst is not None:
         if worst < 0:
             raise ConfigError(f"--worst {worst} must be >= 0")
@@ -88,18 +97,26 @@ def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric
 
 
 def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(), devices=None, progress=False,
-               worst=None, worst_metric=None, report=True, processes=None, overwrite=False):
+               worst=None, worst_metric=None, report=True, processes=None, overwrite=False, rare=None, rare_n=None):
     """Run the study of `config` (a path or a dict with a [montecarlo] section) over n
     scenarios; returns the table as an xarray Dataset (None on processes other than 0).
 
     With `out`, the study is stored in that folder (resumable, refused if it belongs to
     another study or another command, formation_jax.outputs; `overwrite` discards what
-    is there) and the table, the K worst runs and the report are written there."""
+    is there) and the table, the K worst runs and the report are written there.
+
+    `rare` ('METRIC < X', or montecarlo.rare) adds the event's probability by subset
+    simulation (experiments.rare_study) with `rare_n` samples per level (default n):
+    DIR/rare.json, a report section, and ds.attrs["rare"] (its JSON)."""
     from .distributed import Processes, init_from_env
 
     # jax.distributed must start before anything touches the XLA backend (building a scenario does)
     procs = processes or (init_from_env() if out is not None else Processes())
-    cfg, study, base = prepare(config, n, seed=seed, overrides=overrides, worst=worst, worst_metric=worst_metric)
+    cfg, study, base = prepare(config, n, seed=seed, overrides=overrides, worst=worst, worst_metric=worst_metric,
+                               rare=rare, rare_n=rare_n)
+    if study.rare is not None and procs.count > 1:
+        raise ConfigError(f"--rare runs in one process (its chain steps depend on each other), not {procs.count}; "
+                          "run it without FORMATION_JAX_NUM_PROCESSES (several local devices are used)")
     if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
         raise ConfigError(f"--chunk {chunk!r} must be a positive whole number")
     source = MonteCarloSource(cfg, study)
@@ -118,6 +135,14 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
         "seed": study.seed, "safety_distance": study.safety_distance, "width": study.width,
         "parameters": json.dumps(study.columns), "metrics": json.dumps(metric_table.columns(study.compare_healthy)),
     })
+    rare_doc = None
+    if study.rare is not None:
+        from .rare_study import rare_estimate, summary
+
+        est, extra = rare_estimate(cfg, study, base, engine, table, store=store, progress=progress)
+        rare_doc = summary(est, study.rare, extra)
+        ds.attrs["rare"] = json.dumps(rare_doc, default=float)
+        timing["rare"] = {**extra["timing"], "solves": est.solves}
     if out is not None:
         from .feedback import Writing
 
@@ -129,10 +154,14 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
         if report:
             from .study_report import write_report
 
-            write_report(ds, study, base, out, worst_dirs, config_name=config if not isinstance(config, dict) else None)
+            write_report(ds, study, base, out, worst_dirs, config_name=config if not isinstance(config, dict) else None,
+                         rare=rare_doc)
             writing.step("report.md, figures")
         writing.close()
         timing["outputs_s"] = time.perf_counter() - t_start - timing["compute_s"]
+        if rare_doc is not None:
+            atomic_write_text(out / "rare.json", json.dumps(rare_doc, indent=1, default=float) + "\n")
+            timing["rare"].update({k: rare_doc[k] for k in ("event", "p", "lo", "hi", "cov", "plain_solves_same_precision")})
         rate = timing["scenarios"] / timing["compute_s"] if timing["compute_s"] > 0 else float("nan")
         run = {**timing, "scenarios_per_s": rate, "devices": len(engine.devices), "processes": procs.count,
                "block": engine.block, "mode": engine.mode, "note": "timings of process 0 and of this run only"}

@@ -16,6 +16,7 @@ figures or ranking ties. Figures go to DIR/figures/, linked with relative paths.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -199,7 +200,70 @@ def studied_section(ds, study, base, config_name=None) -> list[str]:
     return L
 
 
-def write_report(ds, study, base, out, worst_dirs, config_name=None) -> Path:
+def _sig(x: float) -> str:
+    return f"{x:.3g}"
+
+
+def rare_section(rare: dict, figs: Path | None = None) -> list[str]:
+    """The rare-event section (experiments.rare_study.summary's dict): the estimate beside
+    the plain study's count, the solves, the levels with their thresholds; with `figs` the
+    levels drawn as the estimated tail P(metric < b) against b."""
+    pl = rare["plain"]
+    word = "below" if rare["op"] == "<" else "above"
+    plain_cov = f"{math.sqrt((1 - pl['rate']) / (pl['n'] * pl['rate'])):.3f}" if pl["k"] else "-"
+    L = ["", f"## Rare event: P(`{rare['event']}`)", "",
+         f"Subset simulation (Au & Beck 2001; adaptive conditional sampling, Papaioannou et al. 2015) in the "
+         f"standard-normal coordinates of the varied space, {rare['n']} samples per level, p0 = {rare['p0']:g}; "
+         "level 1 is the first scenarios of this study, every later sample a scenario built and solved like them "
+         "(docs/worst_case.md).", "",
+         "| estimate | P | 95 % interval | coefficient of variation | solves |", "|---|---|---|---|---|",
+         f"| subset simulation | {_sig(rare['p'])} | {_sig(rare['lo'])} - {_sig(rare['hi'])} | {rare['cov']:.3f} "
+         f"(levels fully correlated: {rare['cov_upper']:.3f}) | {rare['solves']} |",
+         f"| plain study (Wilson) | {pl['k']}/{pl['n']} = {_sig(pl['rate'])} | {_sig(pl['lo'])} - {_sig(pl['hi'])} | "
+         f"{plain_cov} | {pl['n']} |", ""]
+    if not rare["reached"]:
+        L += [f"The target was not reached within {len(rare['levels'])} levels: fewer than n p0 samples of the last "
+              f"level are {word} {rare['threshold']:g}, and the estimate rests on the few that are.", ""]
+    if rare["p"] > 0:
+        L.append(f"Relative half-width of the interval: {100 * rare['relative_half_width']:.1f} %. Plain sampling "
+                 f"needs about (1.96 / {rare['relative_half_width']:.3f})^2 (1 - P) / P = "
+                 f"{rare['plain_solves_same_precision']:.3g} solves for the same precision at this P "
+                 f"({rare['plain_solves_same_precision'] / rare['solves']:.3g} times the {rare['solves']} used).")
+    L += ["", "| level | threshold of the level | P(level) | conditional p | gamma (chain correlation) | acceptance | "
+          "coefficient of variation | solves |", "|---|---|---|---|---|---|---|---|"]
+    cum = 1.0
+    for lv in rare["levels"]:
+        cum *= lv["p"]
+        acc = "-" if not math.isfinite(lv["acceptance"]) else f"{lv['acceptance']:.2f}"
+        L.append(f"| {lv['index']} | `{rare['metric']}` {rare['op']}{'' if lv['final'] else '='} "
+                 f"{lv['metric_threshold']:.4g}{' (the event)' if lv['final'] else ''} | {_sig(cum)} | {lv['p']:.3g} | "
+                 f"{lv['gamma']:.2f} | {acc} | {lv['cov']:.3f} | {lv['solves']} |")
+    w = rare["worst_sample"]
+    if math.isfinite(w["metric"]):
+        L += ["", f"The most extreme sample the levels saw: `{rare['metric']}` = {w['metric']:.4g} (batch {w['batch']})."]
+    if figs is not None and len(rare["levels"]) > 1:
+        import matplotlib.pyplot as plt
+
+        from .. import plotting as P
+
+        b = [lv["metric_threshold"] for lv in rare["levels"]]
+        p = np.cumprod([lv["p"] for lv in rare["levels"]])
+        fig, ax = plt.subplots(figsize=(5.5, 3.8))
+        ax.semilogy(b, p, "o-", color="tab:blue", label="subset levels")
+        ax.errorbar([b[-1]], [rare["p"]], yerr=[[rare["p"] - rare["lo"]], [rare["hi"] - rare["p"]]], fmt="s",
+                    color="tab:red", capsize=4, label="estimate, 95 % interval")
+        ax.axvline(rare["threshold"], color="k", lw=0.8, ls="--")
+        ax.set_xlabel(_label(rare["metric"]))
+        ax.set_ylabel(f"P({rare['metric']} {rare['op']} threshold)")
+        ax.set_title(f"P({rare['event']}) = {rare['p']:.3g}", fontsize=9)
+        ax.grid(True, which="both", lw=0.3)
+        ax.legend(fontsize=8)
+        P.save(fig, figs / "rare_levels.png")
+        L += ["", "![subset levels: the estimated tail of the metric](figures/rare_levels.png)"]
+    return L
+
+
+def write_report(ds, study, base, out, worst_dirs, config_name=None, rare=None) -> Path:
     import matplotlib.pyplot as plt
 
     from .. import plotting as P
@@ -254,6 +318,9 @@ def write_report(ds, study, base, out, worst_dirs, config_name=None) -> Path:
             _rates_plot(ax, rows, title)
         P.save(fig, figs / "collision_rates.png")
         L += ["", "![collision rates (dots) with 95 % Wilson intervals (lines)](figures/collision_rates.png)"]
+
+    if rare is not None:
+        L += rare_section(rare, figs)
 
     L += ["", "## Distributions", ""]
     names = ["min_distance", "min_distance_after_fault", PEAK]
