@@ -178,7 +178,7 @@ def subset_simulation(evaluate: Callable[[str, np.ndarray], np.ndarray], dim: in
         order = np.argsort(y, kind="stable")
         n_f = int(np.sum(y < target))
         last = n_f >= nc or j == max_levels
-        b = float(target) if last else 0.5 * (y[order[nc - 1]] + y[order[nc]])
+        b = float(target) if last else float(0.5 * (y[order[nc - 1]] + y[order[nc]]))
         if not last and not np.isfinite(b):
             raise RareError(f"level {j}: more than {100 * (1 - p0):g} % of the samples have no value of the metric "
                             "(NaN: no fault window or a failed solve), so no next level can be chosen")

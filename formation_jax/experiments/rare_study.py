@@ -127,12 +127,15 @@ def rare_estimate(cfg: dict, study: Study, base, engine, plain_table: dict, stor
     worst = {"response": float(np.nanmin(y_plain[:n])) if np.any(~np.isnan(y_plain[:n])) else float("inf"),
              "batch": "level-01", "scenario": int(np.nanargmin(y_plain[:n])) if np.any(~np.isnan(y_plain[:n])) else -1}
 
+    bar = Levels(progress, rare, n)
+
     def evaluate(name: str, z):
         u, combos = points(space, z)
         source = space.source(u, [tuple(c) for c in combos])
         bstore = None if root is None else BatchStore(store, root / name)
-        table, t = run_source(source, base, engine, bstore, processes=Processes(), progress=progress,
-                              desc=f"subset {name}")
+        bar.batch(name)
+        table, t = run_source(source, base, engine, bstore, processes=Processes(), progress=False)
+        bar.done(len(z))
         for k in ("build_s", "solve_s", "scenarios"):
             timing[k] += t[k]
         y = response(table, rare)
@@ -145,15 +148,60 @@ def rare_estimate(cfg: dict, study: Study, base, engine, plain_table: dict, stor
 
     z1 = normal_of_scenarios(space, n, study.seed)
     try:
-        est = subset_simulation(evaluate, dim, n, study.seed, rare.sign * rare.threshold, first=(z1, y_plain[:n]))
+        est = subset_simulation(evaluate, dim, n, study.seed, rare.sign * rare.threshold, first=(z1, y_plain[:n]),
+                                on_level=bar.level)
     except RareError as e:
         raise ConfigError(f"--rare {rare.text!r}: {e}") from None
+    finally:
+        bar.close()
     timing["compute_s"] = time.perf_counter() - t0
     worst["metric"] = rare.sign * worst.pop("response")
     if worst["batch"] == "level-01" and worst.get("scenario", -1) >= 0:
         worst["values"] = {c: (v.item() if hasattr(v, "item") else v)
                            for c, v in ((c, plain_table[c][worst["scenario"]]) for c in study.columns)}
     return est, {"plain": plain, "worst": worst, "timing": timing, "folder": None if root is None else str(root)}
+
+
+class Levels:
+    """What the subset simulation tells the user (stderr, on a terminal, experiments.feedback):
+    a line per level (its threshold and P so far) and a bar over the chain steps' solves."""
+
+    def __init__(self, progress, rare: Rare, n: int):
+        from .feedback import enabled
+
+        self.on, self.rare, self.n = enabled(progress), rare, n
+        self.bar, self.p, self.t0 = None, 1.0, time.perf_counter()
+
+    def _say(self, text):
+        import sys
+
+        (self.bar.write if self.bar is not None else (lambda t: print(t, file=sys.stderr, flush=True)))(text)
+
+    def level(self, lv) -> None:
+        self.p *= lv.p
+        if self.on:
+            op = self.rare.op if lv.final else self.rare.op + "="
+            what = "the event" if lv.final else f"level {lv.index}"
+            self._say(f"subset simulation, {what}: {self.rare.metric} {op} {self.rare.sign * lv.threshold:.4g} "
+                      f"has P = {self.p:.3g} ({time.perf_counter() - self.t0:.0f} s)")
+
+    def batch(self, name: str) -> None:
+        if not self.on:
+            return
+        if self.bar is None:
+            from tqdm.auto import tqdm
+            import sys
+
+            self.bar = tqdm(unit="scenario", desc="subset simulation", smoothing=0.1, file=sys.stderr)
+        self.bar.set_description(f"subset {name}")
+
+    def done(self, k: int) -> None:
+        if self.bar is not None:
+            self.bar.update(k)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def metric_thresholds(est: Estimate, rare: Rare) -> list[float]:
