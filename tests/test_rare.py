@@ -256,3 +256,28 @@ def test_rare_study_is_deterministic_and_resumes(real):
     assert len(sorted((out / "rare").glob("*/level-*"))) == len(batches)
     other = montecarlo(small_config(seed=9), N_LEVEL, rare=f"min_distance < {THRESHOLD}")
     assert other.attrs["rare"] != ds.attrs["rare"]
+
+
+@pytest.mark.slow
+def test_kill9_during_the_levels_then_rerun_equals_uninterrupted(real, tmp_path):
+    """The CLI killed (kill -9) after the plain study's 4 chunks and 5 subset batches; the same
+    command again finishes it, and rare.json equals the uninterrupted run's."""
+    import os
+    import subprocess
+    import sys
+
+    _, _, ref = real
+    path = tmp_path / "study.toml"
+    path.write_text(dumps(small_config()))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "formation_jax.cli.main", "montecarlo", str(path), "--n", str(N_LEVEL), "--out", str(out),
+           "--quiet", "--rare", f"min_distance < {THRESHOLD}"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", FORMATION_JAX_KILL_AFTER_CHUNKS="9")
+    killed = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert killed.returncode == -9
+    assert len(list((out / "rare").glob("*/level-*/chunk-*.npz"))) == 5 and not (out / "rare.json").exists()
+    env.pop("FORMATION_JAX_KILL_AFTER_CHUNKS")
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert f"P(min_distance < {THRESHOLD:g}) = " in done.stdout
+    assert (out / "rare.json").read_text() == (ref / "rare.json").read_text()

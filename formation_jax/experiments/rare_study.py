@@ -124,8 +124,9 @@ def rare_estimate(cfg: dict, study: Study, base, engine, plain_table: dict, stor
     plain["n_with_value"] = int(np.sum(~np.isnan(y_plain)))
     t0 = time.perf_counter()
     timing = {"build_s": 0.0, "solve_s": 0.0, "scenarios": 0}
-    worst = {"response": float(np.nanmin(y_plain[:n])) if np.any(~np.isnan(y_plain[:n])) else float("inf"),
-             "batch": "level-01", "scenario": int(np.nanargmin(y_plain[:n])) if np.any(~np.isnan(y_plain[:n])) else -1}
+    has = np.any(~np.isnan(y_plain[:n]))
+    worst = {"response": float(np.nanmin(y_plain[:n])) if has else float("inf"), "batch": "level-01",
+             "index": int(np.nanargmin(y_plain[:n])) if has else -1}  # index: the scenario of the batch
 
     bar = Levels(progress, rare, n)
 
@@ -156,9 +157,9 @@ def rare_estimate(cfg: dict, study: Study, base, engine, plain_table: dict, stor
         bar.close()
     timing["compute_s"] = time.perf_counter() - t0
     worst["metric"] = rare.sign * worst.pop("response")
-    if worst["batch"] == "level-01" and worst.get("scenario", -1) >= 0:
+    if worst["batch"] == "level-01" and worst["index"] >= 0:  # a scenario of the plain study
         worst["values"] = {c: (v.item() if hasattr(v, "item") else v)
-                           for c, v in ((c, plain_table[c][worst["scenario"]]) for c in study.columns)}
+                           for c, v in ((c, plain_table[c][worst["index"]]) for c in study.columns)}
     return est, {"plain": plain, "worst": worst, "timing": timing, "folder": None if root is None else str(root)}
 
 

@@ -158,7 +158,7 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
                          rare=rare_doc)
             writing.step("report.md, figures")
         writing.close()
-        timing["outputs_s"] = time.perf_counter() - t_start - timing["compute_s"]
+        timing["outputs_s"] = time.perf_counter() - t_start - timing["compute_s"] - timing.get("rare", {}).get("compute_s", 0.0)
         if rare_doc is not None:
             atomic_write_text(out / "rare.json", json.dumps(rare_doc, indent=1, default=float) + "\n")
             timing["rare"].update({k: rare_doc[k] for k in ("event", "p", "lo", "hi", "cov", "plain_solves_same_precision")})
