@@ -141,6 +141,8 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
 
         est, extra = rare_estimate(cfg, study, base, engine, table, store=store, progress=progress)
         rare_doc = summary(est, study.rare, extra)
+        if extra["folder"] is not None:  # each event's estimate kept beside its levels (rare.json: the last one)
+            atomic_write_text(Path(extra["folder"]) / "estimate.json", json.dumps(rare_doc, indent=1, default=float) + "\n")
         ds.attrs["rare"] = json.dumps(rare_doc, default=float)
         timing["rare"] = {**extra["timing"], "solves": est.solves}
     if out is not None:
