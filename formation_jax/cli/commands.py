@@ -53,6 +53,8 @@ def cmd_validate(args):
 
             _, study, _ = prepare(c, overrides=args.set)
             extra = f"; [montecarlo]: {len(study.items)} varied values, n = {study.n}"
+            if study.rare is not None:
+                extra += f", rare event {study.rare.text}"
         print(f"{c}: ok ({sc.design_name}, case {sc.case}, {len(sc.ts)} output times, solver {sc.settings.solver}{extra})")
     return EXIT_OK
 
