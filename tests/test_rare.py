@@ -247,7 +247,7 @@ def test_rare_study_is_deterministic_and_resumes(real):
     report = (out / "report.md").read_text()
     rare_json = (out / "rare.json").read_text()
     batches = sorted((out / "rare").glob("*/level-*"))
-    assert batches[0].name == "level-02-step-01" and len(batches) == 9 * (len(json.loads(rare_json)["levels"]) - 1)
+    assert batches[0].name.startswith("level-02-step-01-") and len(batches) == 9 * (len(json.loads(rare_json)["levels"]) - 1)
     for b in batches[4:]:
         shutil.rmtree(b)
     ds2 = montecarlo(small_config(), N_LEVEL, out, rare=f"min_distance < {THRESHOLD}")

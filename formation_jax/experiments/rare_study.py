@@ -16,7 +16,7 @@ choice's z drawn uniformly within its category's interval, from the level-1 gene
 of rare.rng_for). Each later chain step is one batch of rare_n / 10 candidates, built
 and solved like any scenario (space.PointSource through runner.run_source: the
 design's validated builder, the vmapped engine) and stored through study_store's chunk
-mechanism in DIR/rare/<event>/<batch>/chunks: an interrupted run recomputes nothing it
+mechanism in DIR/rare/<event>/<batch>-<hash of its points>/: an interrupted run recomputes nothing it
 finished, and every draw depends only on (seed, rare_n, the results), so the resumed
 estimate equals an uninterrupted one. A NaN of the metric (a failed solve, or an
 after-fault metric of a scenario whose fault touches nothing) counts as no event.
@@ -70,7 +70,8 @@ def normal_of_scenarios(space, n: int, seed: int) -> np.ndarray:
         z[i, : space.d] = special.ndtri(np.clip(u, 1e-300, 1 - 1e-16))
         for j, (c, k) in enumerate(zip(space.categories, combo)):
             cdf = np.concatenate([[0.0], np.cumsum(c.weights) / np.sum(c.weights)])
-            z[i, space.d + j] = special.ndtri(cdf[k] + (cdf[k + 1] - cdf[k]) * rng.uniform(0.05, 0.95))
+            u_cat = cdf[k] + (cdf[k + 1] - cdf[k]) * rng.uniform()  # uniform within the category's interval
+            z[i, space.d + j] = special.ndtri(np.clip(u_cat, 1e-16, 1 - 1e-16))
     return z
 
 
@@ -133,7 +134,10 @@ def rare_estimate(cfg: dict, study: Study, base, engine, plain_table: dict, stor
     def evaluate(name: str, z):
         u, combos = points(space, z)
         source = space.source(u, [tuple(c) for c in combos])
-        bstore = None if root is None else BatchStore(store, root / name)
+        # the folder is named by the batch and a hash of its points: a batch stored by another
+        # version of the draws (other code) is never taken for this one
+        key = hashlib.sha256(np.ascontiguousarray(z, dtype=np.float64).tobytes()).hexdigest()[:10]
+        bstore = None if root is None else BatchStore(store, root / f"{name}-{key}")
         bar.batch(name)
         table, t = run_source(source, base, engine, bstore, processes=Processes(), progress=False)
         bar.done(len(z))
