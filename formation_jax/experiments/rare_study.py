@@ -113,10 +113,7 @@ def rare_estimate(cfg: dict, study: Study, base, engine, plain_table: dict, stor
     from .space import Space
     from .statistics import rate
 
-    rare, n = study.rare, int(study.rare_n or study.n)
-    if n > study.n:
-        raise ConfigError(f"--rare-n {n} is more than the study's n = {study.n}: level 1 is the first rare_n scenarios "
-                          "of the plain study; raise --n or lower --rare-n")
+    rare, n = study.rare, int(study.rare_n or study.n)  # sizes checked by study_command.prepare
     space = Space.of(cfg, study)
     dim = dimension(space)
     root = None if store is None else store.path / RARE_DIR / event_folder(rare, n)

@@ -74,15 +74,13 @@ def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric
     study = parse_study(cfg, n=n, seed=seed, rare=rare, rare_n=rare_n)
     if study.n is None:
         raise ConfigError("the number of scenarios is not given; pass --n N or write n = ... in [montecarlo]")
-    if study.rare is not None:
-        size = study.rare_n or study.n
-        where = "--rare-n" if study.rare_n else "--n"
-        if size > study.n:
-            raise ConfigError(f"--rare-n {size} is more than the study's n = {study.n}: level 1 of the subset "
+    if study.rare is not None:  # rare_n itself is checked by parse_study
+        if study.rare_n is not None and study.rare_n > study.n:
+            raise ConfigError(f"--rare-n {study.rare_n} is more than the study's n = {study.n}: level 1 of the subset "
                               "simulation is the first rare_n scenarios of the plain study; raise --n or lower --rare-n")
-        if size < 20 or size % 10:
-            raise ConfigError(f"{where} {size}: with --rare the samples per subset level must be a whole multiple of "
-                              "10, at least 20 (p0 = 0.1 of them seed the next level's chains); pass --rare-n")
+        if study.rare_n is None and (study.n < 20 or study.n % 10):
+            raise ConfigError(f"--n {study.n}: with --rare the samples per subset level (default n) must be a whole "
+                              "multiple of 10, at least 20 (p0 = 0.1 of them seed the next level's chains); pass --rare-n")
     if worst is not None:
         if worst < 0:
             raise ConfigError(f"--worst {worst} must be >= 0")
