@@ -58,6 +58,25 @@ def test_linear_limit_state_within_interval_and_cov_as_observed():
     assert lv.gamma > 0.5 and 0.25 < lv.acceptance < 0.65
 
 
+def test_nonlinear_distance_limit_state_noncentral_chi2():
+    """The collision geometry of the Design 1 blackout space at t = 0: two vessels 49.2 m apart,
+    each position offset by N(0, 5^2 I), 8 more coordinates that do not matter. P(distance <
+    20 m) = P(chi'^2_2(lambda = 49.2^2 / 50) < 400 / 50) = 1.09e-5: the mean of 30 runs is
+    within 3 standard errors, and the intervals hold it in >= 75 % of them."""
+    from scipy.stats import ncx2
+
+    d = np.array([20.0, 45.0])
+    p_true = ncx2.cdf(400 / 50, 2, d @ d / 50)
+
+    def f(name, z):
+        return np.hypot(*(d[:, None] + 5.0 * (z[:, 0:2] - z[:, 2:4]).T))
+
+    runs = [subset_simulation(f, 12, 1000, s, 20.0) for s in range(30)]
+    p = np.array([r.p for r in runs])
+    assert abs(p.mean() - p_true) < 3 * p.std(ddof=1) / math.sqrt(len(p))
+    assert np.mean([r.lo <= p_true <= r.hi for r in runs]) >= 0.75
+
+
 def test_level_one_alone_is_plain_monte_carlo():
     """P >= p0: level 1 only, P = k/n, CoV sqrt((1-p)/(n p)) (no chains)."""
     f = linear(beta=1.0, dim=3)
