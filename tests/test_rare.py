@@ -300,3 +300,58 @@ def test_kill9_during_the_levels_then_rerun_equals_uninterrupted(real, tmp_path)
     assert done.returncode == 0, done.stderr
     assert f"P(min_distance < {THRESHOLD:g}) = " in done.stdout
     assert (out / "rare.json").read_text() == (ref / "rare.json").read_text()
+
+
+def _study_space(seed=2011, n=1000):
+    from formation_jax.experiments.runner import MonteCarloSource
+    from formation_jax.experiments.space import Space
+    from formation_jax.experiments.study_command import load
+    from formation_jax.experiments.study_spec import parse_study
+
+    cfg, _ = load(ROOT / "configs" / "studies" / "design1_blackout.toml")
+    study = parse_study(cfg, n=n, seed=seed)
+    return Space.of(cfg, study), MonteCarloSource(cfg, study)
+
+
+def _d12(rows):
+    """The distance of vessels 1 and 2 at t = 0 from a scenario's initial positions."""
+    return np.array([np.hypot(r["initial.eta[1,1]"] - r["initial.eta[2,1]"], r["initial.eta[1,2]"] - r["initial.eta[2,2]"])
+                     for r in rows])
+
+
+def test_level_one_points_are_the_study_scenarios():
+    """The plain scenarios as points z of the space (the choice's z within its value's
+    interval) map back to the same scenarios: every sampled value, the failing vessel."""
+    from formation_jax.experiments.rare_study import dimension, normal_of_scenarios, points
+
+    space, source = _study_space()
+    z = normal_of_scenarios(space, 40, 2011)
+    assert z.shape == (40, dimension(space)) == (40, 12)
+    u, combos = points(space, z)
+    for i in range(40):
+        _, row = space.config_for(u[i], combos[i])
+        ref = source.config_for(i)[1]
+        assert set(row) == set(ref)
+        for k, v in row.items():
+            assert v == ref[k] if isinstance(v, str) else v == pytest.approx(ref[k], rel=1e-12, abs=1e-9), (i, k)
+
+
+@pytest.mark.slow
+def test_subset_through_the_space_with_an_analytic_metric():
+    """The whole wiring (level 1 = the study's scenarios, the chains' points through
+    space.config_for) with the distance of vessels 1 and 2 at t = 0 as the metric instead of a
+    solve: P(d12(0) < 20 m) is the noncentral chi-square value 1.09e-5 (within 3 delta)."""
+    from scipy.stats import ncx2
+
+    from formation_jax.experiments.rare_study import dimension, normal_of_scenarios, points
+
+    p_true = ncx2.cdf(400 / 50, 2, (20 ** 2 + 45 ** 2) / 50)
+    space, source = _study_space(seed=100)
+    rows = [source.config_for(i)[1] for i in range(1000)]
+
+    def ev(name, z):
+        u, combos = points(space, z)
+        return _d12([space.config_for(u[i], combos[i])[1] for i in range(len(z))])
+
+    est = subset_simulation(ev, dimension(space), 1000, 100, 20.0, first=(normal_of_scenarios(space, 1000, 100), _d12(rows)))
+    assert abs(est.p - p_true) < 3 * est.cov * p_true
