@@ -4,7 +4,8 @@ Sections: what was studied (the base config and its title, every fault of it wit
 parameters, every varied entry with its distribution, n, seed, safety distance); the
 solves (successes, failures by reason); the collision rate with its 95 % Wilson
 interval, over the whole run and after the fault, overall, per value of every choice
-parameter (e.g. the failing vessel) and per fault-time bin; the distributions of the
+parameter (e.g. the failing vessel) and per fault-time bin; with --rare, the rare event's
+probability by subset simulation beside the plain count (rare_section); the distributions of the
 distances and the peak errors (after the fault; relative to the healthy twin when the
 study has one); the parameter with the largest rank correlation with the worst metric;
 the K worst scenarios (their sampled values, north-east plots, links to their run
