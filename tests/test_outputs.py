@@ -281,7 +281,8 @@ def test_sensitivity_replaces_its_own_folder(tmp_path, monkeypatch, capsys):
 
 def test_montecarlo_and_sweep_refuse_other_outputs(tmp_path, run_dir, capsys):
     study = CONFIGS / "studies" / "design1_blackout.toml"
-    for cmd, extra in (("montecarlo", ["--n", "2"]), ("sweep", ["--grid", "gains.potential.a=2000:4000:2"])):
+    for cmd, extra in (("montecarlo", ["--n", "2"]), ("sweep", ["--grid", "gains.potential.a=2000:4000:2"]),
+                       ("worst", ["--metric", "min_distance", "--budget", "2"])):
         code = main([cmd, str(study), *extra, "--out", str(run_dir), "--quiet"])
         one_line_refusal(capsys, code, "is a folder written by formation-jax run", "--overwrite")
         (tmp_path / "afile").write_text("data")
@@ -294,7 +295,7 @@ def test_help_imports_no_jax():
     code = (
         "import sys\nfrom formation_jax.cli import main\n"
         "for c in [None, 'run', 'reproduce', 'validate', 'show', 'plot', 'compare', 'animate', 'stiffness',"
-        " 'montecarlo', 'sweep', 'sensitivity', 'tune']:\n"
+        " 'montecarlo', 'sweep', 'worst', 'sensitivity', 'tune']:\n"
         "    try:\n        main(['--help'] if c is None else [c, '--help'])\n    except SystemExit as e:\n"
         "        assert e.code == 0\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib', 'numpy', 'equinox', 'matplotlib'))\n"
@@ -307,7 +308,7 @@ def test_help_imports_no_jax():
 
 
 @pytest.mark.parametrize("command", ["run", "reproduce", "validate", "show", "plot", "compare", "animate", "stiffness",
-                                     "montecarlo", "sweep", "sensitivity", "tune"])
+                                     "montecarlo", "sweep", "worst", "sensitivity", "tune"])
 def test_every_option_has_help_and_tune_shows_its_default(command):
     from formation_jax.cli import build_parser
 

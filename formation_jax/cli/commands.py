@@ -232,6 +232,23 @@ def cmd_montecarlo(args):
     return EXIT_OK
 
 
+def cmd_worst(args):
+    from ..experiments.worst_command import worst
+
+    r = worst(args.config, args.metric, args.budget, args.out, maximize=args.maximize, seed=args.seed,
+              sigmas=args.sigmas, overrides=args.set, progress=not args.quiet, overwrite=args.overwrite,
+              refine=not args.no_refine)
+    res, sp = r.search, r.space
+    say = _say(args)
+    say(f"worst {r.metric} = {res.value:.6g} ({'largest' if res.maximize else 'smallest'}) in {res.solves} solves; "
+        f"{sp.describe_combo(res.combo)}")
+    if r.plain is not None:
+        say(f"plain Monte Carlo with {len(r.plain['index'])} solves (seed {args.seed if args.seed is not None else 'of the config'}): "
+            f"worst {r.metric} = {r.plain_best:.6g}")
+    say(f"wrote {args.out}/worst.toml, run/, search.csv, points.csv, montecarlo.csv, convergence.png, report.md")
+    return EXIT_OK
+
+
 def cmd_sweep(args):
     from ..experiments.sweep import sweep
 

@@ -167,6 +167,34 @@ def _study_parsers(sub):
     add_set_argument(w)
     w.set_defaults(fn=C.cmd_sweep)
 
+    x = _sub(sub, "worst", "the worst case of the scenario space a config's [montecarlo] section declares (docs/worst_case.md)",
+             "formation-jax worst configs/design1_blackout.toml --metric min_distance_after_fault --budget 1000 --out runs/w1",
+             "Search the space of the config's [[montecarlo.vary]] entries for the scenario with the smallest\n"
+             "(or largest) value of a metric: CMA-ES over the continuous entries (a normal one within --sigmas\n"
+             "standard deviations), every combination of the choice entries, whole populations solved as one\n"
+             "vmapped batch on the study engine, then gradient steps of the smooth metric where one exists\n"
+             "(min_distance_smooth, peak_formation_error_smooth). The budget counts solves (a gradient over k\n"
+             "scalars counts 1 + k). Writes the worst scenario's config (worst.toml) and run folder, the search\n"
+             "table, a convergence plot and report.md, beside a plain Monte Carlo study of the same solves.")
+    x.add_argument("config", help="a config file with a [montecarlo] section")
+    x.add_argument("--metric", required=True,
+                   help="a metric of the study table, e.g. min_distance_after_fault, min_distance, "
+                        "peak_formation_error_after_fault (a wrong name lists all)")
+    d = x.add_mutually_exclusive_group()
+    d.add_argument("--maximize", action="store_true", default=None,
+                   help="search the largest value (default: the metric's worst, smallest for distances, largest otherwise)")
+    d.add_argument("--minimize", action="store_false", dest="maximize", help="search the smallest value")
+    x.add_argument("--budget", type=int, required=True, help="the number of solves the search may use, e.g. 1000")
+    x.add_argument("--out", required=True, metavar="DIR", help="the output folder (written whole at the end)")
+    x.add_argument("--seed", type=int, help="override montecarlo.seed (the search and the plain study)")
+    x.add_argument("--sigmas", type=float, default=3.0,
+                   help="search a normal entry within mean +- this many standard deviations (default 3)")
+    x.add_argument("--no-refine", action="store_true", help="no gradient refinement (CMA-ES only)")
+    x.add_argument("--quiet", action="store_true", help="no progress bar")
+    _overwrite(x)
+    add_set_argument(x)
+    x.set_defaults(fn=C.cmd_worst)
+
 
 def _gradient_common(p, n_default: int, n_help: str):
     p.add_argument("config", help="a config file (TOML)")
