@@ -123,6 +123,9 @@ def worst(config, metric, budget, out=None, *, maximize=None, seed=None, sigmas=
     t_plain = time.perf_counter() - t1
     u = space.unit_from_box(res.x[None])[0]
     conf, _ = space.config_for(u, res.combo)
+    if "title" in conf:  # the base config's title describes the base scenario, not this one
+        conf["title"] = (f"worst {metric} found by formation-jax worst ({space.describe_combo(res.combo)}) "
+                         f"in the space of: {conf['title']}")
     row = _row_of(table, res, metric)
     result = WorstResult(res, space, metric, conf, row, plain, plain_best, plain_index, float("nan"),
                          {"search_s": t_search, "plain_s": t_plain})
@@ -269,6 +272,9 @@ def _convergence(path: Path, result: WorstResult):
     ax.set_xlabel("solves")
     ax.set_ylabel(f"{result.metric}" + (f" [{unit}]" if unit else ""))
     ax.set_xscale("log")
+    shown = np.array([y for y in ys if np.isfinite(y)] + ([] if result.plain is None else list(c[np.isfinite(c)])))
+    if shown.size and np.all(shown > 0) and shown.max() / shown.min() > 20:
+        ax.set_yscale("log")  # a distance that falls by orders of magnitude
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=8)
     ax.set_title(f"worst {result.metric}: search vs plain sampling", fontsize=10)
@@ -315,10 +321,10 @@ def report_lines(result: WorstResult, study, base, config_name=None) -> list[str
     vals = sp.values(sp.unit_from_box(res.x[None]))[0]
     for c, v, x in zip(sp.coords, vals, res.x):
         rng_ = (f"{c.a:g} .. {c.b:g}" if c.dist != "normal" else f"mean {c.a:g}, std {c.b:g}")
-        edge = " (at the bound)" if x <= 1e-9 or x >= 1 - 1e-9 else ""
+        edge = " (at the bound)" if x <= 1e-6 or x >= 1 - 1e-6 else ""
         what = f"{v:.6g}" + (f" ({(v - c.a) / c.b:+.2f} std)" if c.dist == "normal" else "")
         L.append(f"| `{c.column}` | {what} | {rng_} | {x:.3f}{edge} |")
-    edges = [c.column for c, x in zip(sp.coords, res.x) if x <= 1e-9 or x >= 1 - 1e-9]
+    edges = [c.column for c, x in zip(sp.coords, res.x) if x <= 1e-6 or x >= 1 - 1e-6]
     if edges:
         L += ["", f"{len(edges)} coordinate(s) sit at a bound of the search box ({', '.join(edges)}): the worst case "
               "presses against the declared range there, and a wider range would give a worse one."]
