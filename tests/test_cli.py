@@ -131,7 +131,7 @@ def test_stiffness_command(tmp_path, capsys):
     assert max(rep["max_rate"]) < 2.0
 
 
-COMMANDS = ["run", "reproduce", "validate", "show", "plot", "compare", "stiffness", "montecarlo", "sweep"]
+COMMANDS = ["run", "reproduce", "validate", "show", "plot", "compare", "stiffness", "montecarlo", "sweep", "worst"]
 
 
 @pytest.mark.parametrize("command", [None] + COMMANDS)
