@@ -246,3 +246,16 @@ def test_worst_command_writes_a_runnable_worst_case(tmp_path):
     assert main(["run", str(out / "worst.toml"), "--out", str(tmp_path / "again"), "--no-plots"]) == 0
     m2 = json.loads((tmp_path / "again" / "metrics.json").read_text())
     assert m2["min_distance_after_fault"] == pytest.approx(s["value"], rel=1e-6)
+
+
+def test_a_failing_gradient_leaves_the_search_standing(space):
+    class Broken:
+        def cost(self, x, combo):
+            return 12
+
+        def __call__(self, x, combo):
+            raise RuntimeError("no tangent today")
+
+    r = search(space, sphere, 300, seed=1, popsize=16, gradient=Broken())
+    assert r.refinement["error"] == "RuntimeError: no tangent today"
+    assert r.solves == 300 and r.combo == (1,)

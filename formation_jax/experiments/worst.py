@@ -272,10 +272,14 @@ def _refine(T: _Tracker, gradient, lam: int, labels) -> dict:
     info = {"steps": 0, "accepted": 0, "gradient_solves": 0, "start": float(T.sign * T.best[0])}
     while True:
         _, x, combo = T.best
-        cost = int(gradient.cost(x, combo))
-        if cost <= 0 or T.left < cost + 1:
+        try:
+            cost = int(gradient.cost(x, combo))
+            if cost <= 0 or T.left < cost + 1:
+                break
+            g = gradient(x, combo)
+        except Exception as e:  # noqa: BLE001 -- the search's result stands without refinement
+            info["error"] = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"[:300]
             break
-        g = gradient(x, combo)
         T.spend(cost, "gradient", info["steps"] + 1, labels.get(combo, ""))
         info["gradient_solves"] += int(cost)
         g = np.asarray(g, float) * T.sign  # descend the signed objective

@@ -366,6 +366,8 @@ def report_lines(result: WorstResult, study, base, config_name=None) -> list[str
         L.append(f"Gradient refinement of the smooth metric `{smooth_metric_for(metric)}`: {ref['steps']} gradient(s) "
                  f"({ref['gradient_solves']} solves: 1 + one per differentiable scalar each), {ref['accepted']} "
                  f"line search(es) improved the hard metric, from {_fmt(ref['start'])} to {_fmt(ref['end'])}{u}.")
+        if ref.get("error"):
+            L.append(f"The gradient failed ({ref['error']}); the result is CMA-ES's alone.")
     elif smooth_metric_for(metric) is None:
         L.append(f"No gradient refinement: `{metric}` has no smooth counterpart.")
     if res.dropped:
