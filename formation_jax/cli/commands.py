@@ -53,6 +53,8 @@ def cmd_validate(args):
 
             _, study, _ = prepare(c, overrides=args.set)
             extra = f"; [montecarlo]: {len(study.items)} varied values, n = {study.n}"
+            if study.rare is not None:
+                extra += f", rare event {study.rare.text}"
         print(f"{c}: ok ({sc.design_name}, case {sc.case}, {len(sc.ts)} output times, solver {sc.settings.solver}{extra})")
     return EXIT_OK
 
@@ -222,13 +224,35 @@ def cmd_montecarlo(args):
     out = Path(args.out)
     ds = montecarlo(args.config, args.n, out, chunk=args.chunk, seed=args.seed, overrides=args.set,
                     progress=not args.quiet, worst=args.worst, worst_metric=args.worst_metric, report=not args.no_report,
-                    overwrite=args.overwrite)
+                    overwrite=args.overwrite, rare=args.rare, rare_n=args.rare_n)
     if ds is None:  # another process of a multi-process run: process 0 writes the outputs
         return EXIT_OK
     n, ok = ds.sizes["scenario"], int(ds["success"].values.sum())
     k = int(np.nansum(ds["collision"].values > 0.5))
     print(f"{n} scenarios, {ok} solved, {n - ok} failed; {k} of {ok} collide (safety distance {ds.attrs['safety_distance']:g} m)")
+    if "rare" in ds.attrs:
+        r = json.loads(ds.attrs["rare"])
+        print(f"P({r['event']}) = {r['p']:.3g} (95 % interval {r['lo']:.3g} to {r['hi']:.3g}, coefficient of variation "
+              f"{r['cov']:.2f}) from {r['solves']} solves by subset simulation; plain sampling: {r['plain']['k']} of "
+              f"{r['plain']['n']}; rare.json")
     print(f"wrote {out}/scenarios.csv, scenarios.nc" + ("" if args.no_report else ", report.md") + " and the worst runs in worst/")
+    return EXIT_OK
+
+
+def cmd_worst(args):
+    from ..experiments.worst_command import worst
+
+    r = worst(args.config, args.metric, args.budget, args.out, maximize=args.maximize, seed=args.seed,
+              sigmas=args.sigmas, overrides=args.set, progress=not args.quiet, overwrite=args.overwrite,
+              refine=not args.no_refine)
+    res, sp = r.search, r.space
+    say = _say(args)
+    say(f"worst {r.metric} = {res.value:.6g} ({'largest' if res.maximize else 'smallest'}) in {res.solves} solves; "
+        f"{sp.describe_combo(res.combo)}")
+    if r.plain is not None:
+        say(f"plain Monte Carlo with {len(r.plain['index'])} solves (seed {args.seed if args.seed is not None else 'of the config'}): "
+            f"worst {r.metric} = {r.plain_best:.6g}")
+    say(f"wrote {args.out}/worst.toml, run/, search.csv, points.csv, montecarlo.csv, convergence.png, report.md")
     return EXIT_OK
 
 
