@@ -1,0 +1,65 @@
+"""The closed loops' vector field against the frozen oracle (tests/data/vector_field_oracle.npz,
+written by tests/vector_field_cases.py from the code before the structure-of-arrays rewrite of
+issue 16): every design, every fault kind (hard and smooth), both damping frames of Design 1,
+six random states and times per case, to 1e-12 relative.
+
+Each case's six states are evaluated in one eager vmap (op by op: no compilation per fault
+structure; the batched evaluation is itself part of what is checked, since the batch engine
+vmaps the vector field)."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import numpy as np
+import pytest
+
+import vector_field_cases as vfc
+
+ORACLE = vfc.ROOT / "tests" / "data" / "vector_field_oracle.npz"
+RTOL = 1e-12
+
+
+@functools.lru_cache(maxsize=1)
+def _oracle():
+    with np.load(ORACLE) as d:
+        return {k: d[k] for k in d.files}
+
+
+@functools.lru_cache(maxsize=1)
+def _cases():
+    return vfc.cases()
+
+
+def _case_names():
+    return sorted({k.split("/")[0] for k in _oracle()})
+
+
+def _stacked(data, name, part):
+    """{state key: (N_STATES, ...)} of the oracle's states (part = "y") or derivatives ("dy")."""
+    keys = sorted({k.split("/")[3] for k in data if k.startswith(f"{name}/0/{part}/")})
+    return {k: np.stack([data[f"{name}/{j}/{part}/{k}"] for j in range(vfc.N_STATES)]) for k in keys}
+
+
+def test_oracle_covers_every_case():
+    """The frozen file holds every case that vector_field_cases.py defines (a new case needs a
+    new oracle, written by the code it is meant to freeze)."""
+    assert _case_names() == sorted(_cases())
+    assert len(_case_names()) == 34
+
+
+@pytest.mark.parametrize("name", _case_names())
+def test_vector_field_equals_oracle(name):
+    data = _oracle()
+    design = _cases()[name][0]
+    t = np.stack([data[f"{name}/{j}/t"] for j in range(vfc.N_STATES)])
+    y = _stacked(data, name, "y")
+    want = _stacked(data, name, "dy")
+    got = jax.vmap(lambda tt, yy: design.vector_field(tt, yy))(t, y)
+    assert sorted(got) == sorted(want)
+    for k in want:
+        g, w = np.asarray(got[k]), want[k]
+        assert g.shape == w.shape, k
+        scale = np.max(np.abs(w))
+        np.testing.assert_allclose(g, w, rtol=RTOL, atol=RTOL * scale, err_msg=f"{name}: d{k}/dt")
