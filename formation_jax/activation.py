@@ -44,8 +44,9 @@ class QuadraticPotential(eqx.Module):
         return 0.5 * (self.a * z[0] ** 2 + self.a * z[1] ** 2 + self.b * z[2] ** 2)
 
     def gradient(self, z):
-        """gamma_k(z) = (dP_k/dz)^T (3.13); z (..., 3), one gradient per row."""
-        return forward_gradient(self, z)
+        """gamma_k(z) = (dP_k/dz)^T = (a z1, a z2, b z3) (3.13), (3.62); z (..., 3), one
+        gradient per row."""
+        return z * jnp.stack(jnp.broadcast_arrays(self.a, self.a, self.b), axis=-1)
 
 
 class QuarticPotential(eqx.Module):
@@ -63,12 +64,7 @@ class QuarticPotential(eqx.Module):
         return 0.5 * (quad + quart)
 
     def gradient(self, z):
-        return forward_gradient(self, z)
-
-
-def forward_gradient(f, z):
-    """(df/dz)^T of a scalar function of the last axis of z (..., n), by n forward-mode
-    jvps (elementwise under vmap, unlike reverse mode's transposes); one gradient per row."""
-    n = z.shape[-1]
-    basis = jnp.eye(n, dtype=z.dtype)
-    return jnp.stack([jax.jvp(f, (z,), (jnp.broadcast_to(basis[k], z.shape),))[1] for k in range(n)], axis=-1)
+        """gamma_k(z) = (dP_k/dz)^T (3.13), (3.63): (a z1 + 2 a* z1^3, a z2 + 2 a* z2^3, b z3 + 2 b* z3^3)."""
+        k2 = jnp.stack(jnp.broadcast_arrays(self.a, self.a, self.b), axis=-1)
+        k4 = jnp.stack(jnp.broadcast_arrays(self.a4, self.a4, self.b4), axis=-1)
+        return z * (k2 + 2.0 * k4 * z * z)

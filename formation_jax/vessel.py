@@ -61,8 +61,18 @@ class Vessel(eqx.Module):
                          axis=-1)
 
     def damping_force(self, nu, w=None):
-        """D(nu) w (default w = nu) of (B.3), elementwise."""
-        return linalg3.matvec(self.damping_matrices(nu), nu if w is None else w)
+        """D(nu) w (default w = nu) of (B.3), elementwise:
+        D_L w + |u| D_u w + |v| D_v w + |r| D_r w (each product skips the matrix's zero
+        entries when they are known at trace time, linalg3)."""
+        w = nu if w is None else w
+        a = self.speed_magnitudes(nu)
+        force = linalg3.matvec(self.D_L, w)
+        for k, D in enumerate((self.D_u, self.D_v, self.D_r)):
+            Dn = linalg3.known(D)
+            if Dn is not None and not np.any(Dn):
+                continue
+            force = force + a[..., k:k + 1] * linalg3.matvec(D, w)
+        return force
 
     def damping_matrices(self, nu):
         """D(nu) (..., 3, 3) for nu (..., 3): `damping` for any leading axes."""

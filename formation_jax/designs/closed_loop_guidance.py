@@ -19,7 +19,7 @@ whose vessels are the virtual models and whose K_d is K_dv:
 delta_vi does not depend on the virtual vessel's acceleration, so it enters
 Design 1's `vessel_law` as an additive term beside alpha_i, and the
 acceleration of the virtual vessel is resolved as in (3.60) with delta_vi
-(Sec. 3.3.7) by the same code (`resolve_acceleration`).
+(Sec. 3.3.7) by the same code (`resolve_yaw_acceleration`).
 
 Tracking controllers (real vessels):
 

@@ -87,35 +87,22 @@ def along(f, primals, tangents):
     return jax.jvp(f, primals, tangents)
 
 
-def resolve_acceleration(tau_fn, dtau_dnudot, vessel, nu):
-    """Solve a control law that depends (affinely) on the vessel's own acceleration.
+def resolve_yaw_acceleration(tau0, m, vessel, nu):
+    """Solve a control law that depends on the vessel's own yaw acceleration (3.59)-(3.61).
 
-    Design 1's tau_i depends on nu_dot_i through f_2i_dot (psi_ddot appears in
-    f_1i_ddot, Sec. 3.2.5.1). Writing tau = tau_0 + J nu_dot, with
-    tau_0 = tau_fn(0) and J = dtau_dnudot, the plant M nu_dot = tau - (C + D) nu
-    gives (M - J) nu_dot = tau_0 - (C + D) nu: the generic form of (3.60),
-    whose closed-form inverse is (3.61). The controller solves it with its own
-    model (as an IMU/observer would supply the acceleration) and returns the
-    commanded tau; faults then act on that tau before it reaches the plant.
+    Design 1's tau_i depends on nu_dot_i through f_2i_dot, and only through the yaw
+    acceleration r_dot_i = psi_ddot_i (psi_dot appears in f_1i_dot, Sec. 3.2.5.1):
+    tau = tau_0 + m r_dot with m = M df_2i/dr. The plant M nu_dot = tau - (C + D) nu then
+    gives (M - m e_3^T) nu_dot = tau_0 - (C + D) nu: M with its third column replaced by
+    M e_3 - m, the generic form of (3.60), whose closed-form inverse is (3.61). The
+    controller solves it with its own model (as an IMU/observer would supply the
+    acceleration) and returns the commanded tau; faults then act on that tau before it
+    reaches the plant. The known entries of M keep their structural zeros (linalg3).
 
     Returns (tau_command, nu_dot_model).
     """
-    tau0 = tau_fn(jnp.zeros_like(nu))
     rhs = tau0 - vessel.coriolis_force(nu) - vessel.damping_force(nu)
-    nu_dot = linalg3.solve(vessel.M - dtau_dnudot, rhs)
-    return tau0 + linalg3.matvec(dtau_dnudot, nu_dot), nu_dot
-
-
-def jacobian_columns(f, x, linear=False):
-    """df/dx of f: R^n -> R^m at x as an (m, n) matrix, one forward-mode jvp per column,
-    unrolled (n is 3 here): unlike jax.jacfwd's vmap over the basis, the columns stay
-    elementwise under an outer vmap and fuse (linalg3's docstring).
-
-    Leading axes of x are independent copies (vessels): f must act on each row of x
-    separately; the result then has shape (..., m, n), one Jacobian per row.
-    linear=True: f is already linear (a jax.linearize map), applied to the basis directly."""
-    n = x.shape[-1]
-    basis = jnp.eye(n, dtype=x.dtype)
-    e = [jnp.broadcast_to(basis[k], x.shape) for k in range(n)]
-    cols = [f(ek) for ek in e] if linear else [jax.jvp(f, (x,), (ek,))[1] for ek in e]
-    return jnp.stack(cols, axis=-1)
+    a = linalg3.entries(vessel.M)
+    a = [[a[i][0], a[i][1], linalg3.sub(a[i][2], m[..., i])] for i in range(3)]
+    nu_dot = linalg3.solve_entries(a, rhs)
+    return tau0 + m * nu_dot[..., 2:3], nu_dot

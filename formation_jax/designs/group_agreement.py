@@ -16,7 +16,7 @@ Table 3.1 prints the control law as "C f_2i_dot + M f_2i_ddot"; the derivation
 
 f_1i_dot, f_2i_dot and v_d_dot come from forward-mode autodiff along the
 trajectory; the dependence of f_2i_dot on the vessel's own yaw acceleration
-is resolved as in (3.59)-(3.61) by `resolve_acceleration`.
+is resolved as in (3.59)-(3.61) by `resolve_yaw_acceleration`.
 
 For speed under vmap over thousands of scenarios (benchmarks/RESULTS.md), the
 guidance layer is linearized once (`guidance_along`) instead of being evaluated
@@ -50,7 +50,7 @@ from ..paths import Path
 from ..schedules import Schedule
 from ..speed import SpeedAssignment
 from ..vessel import Vessel
-from .common import Design, jacobian_columns, quadratic_sum, resolve_acceleration, unit_rate
+from .common import Design, quadratic_sum, resolve_yaw_acceleration, unit_rate
 
 
 class GroupAgreement(Design):
@@ -240,8 +240,11 @@ class GroupAgreement(Design):
         alpha_i and the jet (r, 3), v_d and v_d_dot (3,) shared (no vmap over vessels).
 
         f_2i_dot = df_2i/dt along (R nu_i, nu_dot_i, v_d_dot, l_i_dot, l_i_ddot) is affine
-        in nu_dot_i: its part without nu_dot_i by one jvp, the columns of df_2i/dnu_i by
-        three (`jacobian_columns`); (3.60) is then solved in closed form.
+        in nu_dot_i, and f_2i depends on nu_i only through the yaw rate r_i = psi_dot_i
+        (f_1i of (3.1) depends on eta_i only through psi_i): f_2i_dot = f_2i_dot|_0 + d_i r_dot_i
+        with d_i = df_2i/dr_i, each by one jvp of the linearization. (3.60) then reads
+        (M_i - (M_i d_i) e_3^T) nu_dot_i = tau_0i - C_i nu_i - D_i nu_i, solved in closed form
+        (`resolve_yaw_acceleration`).
         """
         l_i, l_dot_i, l_ddot_i = jet_i
         psi = eta_i[..., 2]
@@ -249,8 +252,9 @@ class GroupAgreement(Design):
         f2, f2_lin = jax.linearize(self.f2_given, eta_i, nu_i, v_d, l_i, l_dot_i)
         zero, no_v = jnp.zeros_like(nu_i), jnp.zeros_like(v_d)
         f2_dot0 = f2_lin(eta_dot, zero, v_d_dot, l_dot_i, l_ddot_i)
-        df2_dnu = jacobian_columns(lambda n: f2_lin(zero, n, no_v, zero, zero), nu_i, linear=True)
-        f2, f2_dot0, df2_dnu = linalg3.materialize((f2, f2_dot0, df2_dnu))
+        yaw = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0], dtype=nu_i.dtype), nu_i.shape)
+        d = f2_lin(zero, yaw, no_v, zero, zero)
+        f2, f2_dot0, d = linalg3.materialize((f2, f2_dot0, d))
         zeta = nu_i - f2
         # Earth frame (Appendix D, (19)): K_d acts on x0_dot - v_d = R zeta, i.e. R^T K_d R on zeta;
         # for K_d = diag(a, a, b) the two forms coincide.
@@ -259,12 +263,8 @@ class GroupAgreement(Design):
         else:
             damp = linalg3.matvec(K_d, zeta)
         base = vessel.damping_force(nu_i, f2) + vessel.coriolis_force(nu_i, f2) - damp + alpha_i
-
-        def tau_fn(nu_dot):
-            return base + linalg3.matvec(vessel.M, f2_dot0 + linalg3.matvec(df2_dnu, nu_dot))
-
-        J = linalg3.matmul(vessel.M, df2_dnu)
-        tau, nu_dot = resolve_acceleration(tau_fn, J, vessel, nu_i)
+        tau0 = base + linalg3.matvec(vessel.M, f2_dot0)
+        tau, nu_dot = resolve_yaw_acceleration(tau0, linalg3.matvec(vessel.M, d), vessel, nu_i)
         return tau, nu_dot, zeta
 
     # ------------------------------------------------------------- closed loop
