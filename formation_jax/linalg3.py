@@ -95,7 +95,13 @@ def matmul(A, X):
 def quadratic(x, A, y=None):
     """x^T A y (default y = x) for vectors x, y and a matrix A."""
     y = x if y is None else y
-    return jnp.sum(x * matvec(A, y), axis=-1)
+    Ay = matvec(A, y)
+    if x.shape[-1] <= 4:  # unrolled: a reduce op would end XLA's fused loop
+        out = x[..., 0] * Ay[..., 0]
+        for j in range(1, x.shape[-1]):
+            out = out + x[..., j] * Ay[..., j]
+        return out
+    return jnp.sum(x * Ay, axis=-1)
 
 
 def solve(A, b):
