@@ -154,3 +154,35 @@ def test_elementwise_forms_equal_the_matrix_forms():
     # cos_sin is differentiable to second order: d^2/dpsi^2 (cos, sin) = -(cos, sin)
     d2 = jax.jacfwd(jax.jacfwd(lambda p: jnp.stack(cos_sin(p))))(psi)
     np.testing.assert_allclose(d2, [-np.cos(psi), -np.sin(psi)], rtol=1e-14)
+
+
+def test_structural_zeros_are_skipped_only_when_known():
+    """A matrix known at trace time contributes only its nonzero entries (fewer operations in the
+    lowered program); a traced one is used in full, so a gain varied across a vmapped batch (here
+    an entry that is zero in the first matrix and not in the second) is never dropped."""
+    from formation_jax import linalg3
+
+    rng = np.random.default_rng(5)
+    K = np.diag([2.0, 3.0, 4.0])
+    x = jnp.asarray(rng.normal(size=(4, 3)))
+    n_ops = lambda f: jax.jit(f).lower(x).as_text().count(" = stablehlo.multiply")  # noqa: E731
+    assert n_ops(lambda x: linalg3.matvec(K, x)) == 3
+    assert n_ops(lambda x: linalg3.matvec(jnp.asarray(rng.normal(size=(3, 3))), x)) == 9
+    Ks = np.stack([K, K + np.eye(3)[[1]].T @ np.eye(3)[[0]] * 5.0])  # second: K[1, 0] = 5
+    got = jax.vmap(lambda k: linalg3.matvec(k, x[0]))(jnp.asarray(Ks))
+    np.testing.assert_allclose(got, np.einsum("kij,j->ki", Ks, np.asarray(x[0])), rtol=1e-14)
+    assert float(got[1, 1]) != float(got[0, 1])
+    # a known matrix is inverted at trace time; a traced one by the adjugate: the same values
+    M = np.asarray(V.M)
+    want = np.linalg.solve(M, np.asarray(x).T).T
+    np.testing.assert_allclose(linalg3.solve(M, x), want, rtol=1e-12)
+    np.testing.assert_allclose(jax.jit(linalg3.solve)(jnp.asarray(M), x), want, rtol=1e-12)
+
+
+def test_potential_gradients_are_the_derivatives_of_the_potentials():
+    """gamma_k = (dP_k/dz)^T (3.13) in closed form for (3.62) and (3.63), against autodiff."""
+    from formation_jax.activation import QuadraticPotential, QuarticPotential
+
+    z = jnp.asarray(np.random.default_rng(6).normal(size=(5, 3)))
+    for P in (QuadraticPotential(3000.0, 6e5), QuarticPotential(3000.0, 6e5, 20.0, 4e3)):
+        np.testing.assert_allclose(P.gradient(z), jax.vmap(jax.grad(P))(z), rtol=1e-13)
