@@ -118,6 +118,8 @@ def main():
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--solvers", nargs="+", default=["Tsit5", "Dopri5", "Dopri8"])
     ap.add_argument("--chunk", type=int, default=1000, help="chunk size of fj_montecarlo")
+    ap.add_argument("--many-tols", type=float, nargs="*", default=[],
+                    help="also run fj_many[Tsit5] at these rtol = atol (equal-accuracy comparisons)")
     ap.add_argument("--no-vmap", action="store_true", help="skip fj_vmap (per-scenario diffrax solves)")
     ap.add_argument("--scipy", type=int, default=2, help="scipy RK45 starts (0 = skip)")
     ap.add_argument("--quick", action="store_true", help="N = 200, 2 rounds, solvers Tsit5 Dopri8")
@@ -209,6 +211,11 @@ def main():
             f = jax.jit(lambda y, st=st: simulate.solve_many(lambda p: d, params, y, ts, st))
             add(f"fj_many[{s}]", lambda f=f: f(y0s), lambda o: o.final_state["eta"],
                 lambda o: (np.asarray(o.num_steps), np.asarray(o.num_rejected_steps)))
+        for mt in args.many_tols:
+            st = simulate.SolverSettings(solver="Tsit5", rtol=mt, atol=mt, max_steps=100_000)
+            f = jax.jit(lambda y, st=st: simulate.solve_many(lambda p: d, params, y, ts, st))
+            add(f"fj_many[Tsit5@{mt:g}]", lambda f=f: f(y0s), lambda o: o.final_state["eta"],
+                lambda o: (np.asarray(o.num_steps), np.asarray(o.num_rejected_steps)))
     st = simulate.SolverSettings(solver="Tsit5", rtol=tol, atol=tol, max_steps=100_000)
     if not args.no_vmap:
         fv = jax.jit(jax.vmap(lambda y: simulate.solve(d, y, ts, st)))
@@ -252,7 +259,7 @@ def main():
                "max_final_position_error_m": position_error(eta_of(outs[name]), reference, r)}
         if steps_of is not None:
             steps, rej = steps_of(outs[name])
-            solver = name[name.find("[") + 1:-1] if "[" in name else "Tsit5"
+            solver = name[name.find("[") + 1:-1].split("@")[0] if "[" in name else "Tsit5"
             row.update(mean_steps=float(np.mean(steps)), max_steps=int(np.max(steps)),
                        mean_rejected=float(np.mean(rej)), evals_per_scenario=STAGES[solver] * float(np.max(steps)))
             if name == "fj_vmap":

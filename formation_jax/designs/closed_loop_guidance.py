@@ -162,6 +162,24 @@ class ClosedLoopGuidance(Design):
             (rotate(eta_i[..., 2], nu_i), rotate(eta_vi[..., 2], nu_vi), nu_vi_dot, jnp.broadcast_to(v_d_dot, v_d.shape),
              l_dot_i, l_ddot_i),
         )
+        return self._tracking_tau(vessel, K_d, K_p, eta_i, nu_i, b_hat_i, eta_vi, nu_r, nu_r_dot)
+
+    def tracking_law_from(self, vessel, K_d, K_p, Lam, eta_i, nu_i, b_hat_i, eta_vi, nu_vi, f2_v, f2_v_dot):
+        """`tracking_law_given` with the virtual vessel's f_2i and its time derivative given (the
+        guidance system has both, `GroupAgreement.vessel_law_terms`): nu_ri = -Lambda_i s_1i +
+        R(psi_i)^T R(psi_vi) f_2i (3.77), (3.95) and nu_ri_dot by one jvp along
+        (eta_i_dot, eta_vi_dot, f_2i_dot), with no second linearization of f_2i.
+        Returns (tau_i, s_1i, s_2i, nu_ri)."""
+        def reference(e, ev, f2):
+            return -linalg3.matvec(Lam, self.tracking_error(e, ev)) + rotate(
+                e[..., 2], rotate(ev[..., 2], f2), transpose=True)
+
+        nu_r, nu_r_dot = jax.jvp(reference, (eta_i, eta_vi, f2_v),
+                                 (rotate(eta_i[..., 2], nu_i), rotate(eta_vi[..., 2], nu_vi), f2_v_dot))
+        return self._tracking_tau(vessel, K_d, K_p, eta_i, nu_i, b_hat_i, eta_vi, nu_r, nu_r_dot)
+
+    def _tracking_tau(self, vessel, K_d, K_p, eta_i, nu_i, b_hat_i, eta_vi, nu_r, nu_r_dot):
+        """tau_i of (3.80) from nu_ri and nu_ri_dot. Returns (tau_i, s_1i, s_2i, nu_ri)."""
         s1 = self.tracking_error(eta_i, eta_vi)
         s2 = nu_i - nu_r
         tau = (
@@ -188,10 +206,9 @@ class ClosedLoopGuidance(Design):
         tau_v, nu_v_dot, zeta, v_d, v_d_dot = c["tau_command"], c["nu_dot"], c["zeta"], c["v_d"], c["v_d_dot"]
         z = c["z"]
 
-        # tracking controllers (3.80), (3.81)
-        tau_cmd, s1, s2, nu_r = self.tracking_law_given(
-            self.vessels, self.K_d, self.K_p, self.Lambda, eta, nu, b_hat, eta_v, nu_v, nu_v_dot, v_d, v_d_dot,
-            g.formation_jet(t))
+        # tracking controllers (3.80), (3.81), with the virtual vessels' f_2i and its rate
+        tau_cmd, s1, s2, nu_r = self.tracking_law_from(
+            self.vessels, self.K_d, self.K_p, self.Lambda, eta, nu, b_hat, eta_v, nu_v, c["f2"], c["f2_dot"])
         b_hat_rate = linalg3.matvec(self.Gamma, rotate(eta[:, 2], s2))
         estimating = sensed.estimator
         b_hat_dot = estimating[:, None] * b_hat_rate

@@ -235,7 +235,15 @@ class GroupAgreement(Design):
         return self.vessel_law_given(vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, jet)
 
     def vessel_law_given(self, vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, jet_i):
-        """`vessel_law` with the vessel's formation jet (l_i, l_i_dot, l_i_ddot) given.
+        """`vessel_law` with the vessel's formation jet (l_i, l_i_dot, l_i_ddot) given:
+        (tau_i, nu_dot_i, zeta_i) of `vessel_law_terms`."""
+        c = self.vessel_law_terms(vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, jet_i)
+        return c["tau"], c["nu_dot"], c["zeta"]
+
+    def vessel_law_terms(self, vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, jet_i):
+        """The control law (3.9) with its acceleration resolved (3.60), as a dict: tau, nu_dot,
+        zeta and f_2i with its time derivative f2_dot along the resolved motion (Design 2's
+        tracking laws read both, (3.95)).
         Also for all vessels at once: stacked `vessel`, K_d (r, 3, 3), eta_i, nu_i,
         alpha_i and the jet (r, 3), v_d and v_d_dot (3,) shared (no vmap over vessels).
 
@@ -265,7 +273,7 @@ class GroupAgreement(Design):
         base = vessel.damping_force(nu_i, f2) + vessel.coriolis_force(nu_i, f2) - damp + alpha_i
         tau0 = base + linalg3.matvec(vessel.M, f2_dot0)
         tau, nu_dot = resolve_yaw_acceleration(tau0, linalg3.matvec(vessel.M, d), vessel, nu_i)
-        return tau, nu_dot, zeta
+        return {"tau": tau, "nu_dot": nu_dot, "zeta": zeta, "f2": f2, "f2_dot": f2_dot0 + d * nu_dot[..., 2:3]}
 
     # ------------------------------------------------------------- closed loop
     def coordination(self, t, eta, nu, theta, extra_input=None, links=None):
@@ -283,8 +291,8 @@ class GroupAgreement(Design):
         z, q, v_d, v_d_dot, theta_dot = g["z"], g["q"], g["v_d"], rate["v_d"], g["theta_dot"]
         alpha = self.synchronization_input(eta, z, links)
         inputs = alpha if extra_input is None else alpha + extra_input
-        tau, nu_dot, zeta = self.vessel_law_given(self.vessels, self.K_d, eta, nu, v_d, v_d_dot, inputs,
-                                                  self.formation_jet(t))
+        law = self.vessel_law_terms(self.vessels, self.K_d, eta, nu, v_d, v_d_dot, inputs, self.formation_jet(t))
+        tau, nu_dot, zeta = law["tau"], law["nu_dot"], law["zeta"]
         signals = {
             "x0": g["x0"],
             "z": z,
@@ -301,7 +309,8 @@ class GroupAgreement(Design):
             "beta": g["beta"],
         }
         return {"eta_dot": eta_dot, "theta_dot": theta_dot, "tau_command": tau, "nu_dot": nu_dot, "zeta": zeta,
-                "z": z, "q": q, "v_d": v_d, "v_d_dot": v_d_dot, "signals": signals}
+                "z": z, "q": q, "v_d": v_d, "v_d_dot": v_d_dot, "f2": law["f2"], "f2_dot": law["f2_dot"],
+                "signals": signals}
 
     def sync_lyapunov(self, z, zeta):
         """V_{z,zeta} of (3.44): sum_k P_k(z_k) + sum_i 1/2 zeta_i^T M_i zeta_i."""
