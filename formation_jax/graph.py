@@ -118,6 +118,18 @@ def links_of(B) -> Links | None:
     return Links(tuple(int(i) for i in heads), tuple(int(i) for i in tails), int(r))
 
 
+def describes(links: Links, B) -> bool:
+    """Whether the edge list is that of the (concrete) incidence matrix B."""
+    Bn = np.asarray(B)
+    if Bn.ndim != 2 or Bn.shape != (links.r, links.p):
+        return False
+    k = np.arange(links.p)
+    expected = np.zeros_like(Bn, dtype=float)
+    expected[np.asarray(links.heads, dtype=int), k] = 1.0
+    expected[np.asarray(links.tails, dtype=int), k] -= 1.0
+    return bool(np.array_equal(expected, Bn))
+
+
 def link_differences(links: Links, x):
     """z_k = sum_i b_ik x_i = x_heads[k] - x_tails[k] (B^T x of (3.12)) for x (r, n): (p, n)."""
     return x[np.asarray(links.heads, dtype=np.int32)] - x[np.asarray(links.tails, dtype=np.int32)]

@@ -115,15 +115,38 @@ class GroupAgreement(Design):
 
     def link_differences(self, x):
         """(B^T (x) I) x: x_heads[k] - x_tails[k] for every link k, shape (p, n)."""
-        if self.links is None:
+        links = self.graph_links()
+        if links is None:
             return linalg3.matmul(self.B.T, x)
-        return graph.link_differences(self.links, x)
+        return graph.link_differences(links, x)
 
     def link_sums(self, g):
         """(B (x) I) g: sum_k b_ik g_k for every vessel i, shape (r, n)."""
-        if self.links is None:
+        links = self.graph_links()
+        if links is None:
             return linalg3.matmul(self.B, g)
-        return graph.link_sums(self.links, g)
+        return graph.link_sums(links, g)
+
+    def graph_links(self):
+        """The edge list that evaluates B: the static `links` while they describe B, re-derived
+        from B when B is known at trace time and they do not (a B replaced by eqx.tree_at keeps
+        the old static field), None (the dense form) for a traced B of another shape."""
+        Bn = linalg3.known(self.B)
+        if Bn is not None:
+            if self.links is not None and graph.describes(self.links, Bn):
+                return self.links
+            return graph.links_of(Bn)
+        if self.links is not None and (self.links.r, self.links.p) == tuple(np.shape(self.B)):
+            return self.links
+        return None
+
+    def l1_block_diagonal(self):
+        """Whether L1 is block diagonal: from its values when known at trace time, else the static
+        field while its shape matches (3p x 3p)."""
+        known = graph.is_block_diagonal(self.L1, 3)
+        if known is not None:
+            return known
+        return self.L1_block_diagonal and np.shape(self.L1)[-1] == 3 * np.shape(self.B)[1]
 
     def formation_jet(self, t):
         """(l, l_dot, l_ddot) of the formation at t, each (r, 3), by nested jvps of the schedule."""
@@ -170,7 +193,7 @@ class GroupAgreement(Design):
     def link_energy(self, z):
         """|z|_L1^2 = z^T L1 z (3.17) of the stacked z (p, 3): O(p) with a block-diagonal L1
         (sum_k z_k^T L1_k z_k), the full quadratic form otherwise."""
-        if self.L1_block_diagonal:
+        if self.l1_block_diagonal():
             return jnp.sum(linalg3.quadratic(z, graph.diagonal_blocks(self.L1, 3)))
         return linalg3.quadratic(z.reshape(-1), self.L1)
 
