@@ -14,9 +14,13 @@ from __future__ import annotations
 import copy
 import importlib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..designs.common import Design
+    from ..simulate import SolverSettings
 
 from ..config import ConfigError, Section, dump_toml, load_config, load_text, with_defaults
 
@@ -36,10 +40,10 @@ class Scenario:
     design_name: str
     case: str
     title: str
-    design: Any
-    y0: Any
+    design: Design
+    y0: dict
     ts: np.ndarray
-    settings: Any
+    settings: SolverSettings
     config_text: str = ""
     thesis: dict = field(default_factory=dict)  # what the thesis reports for this case
     options: dict = field(default_factory=dict)  # case-specific edge options (e.g. thresholds)
@@ -66,20 +70,9 @@ def build_scenario(cfg: dict, text: str = "") -> Scenario:
     sec = Section({k: v for k, v in cfg.items() if k != "montecarlo"}, "")
     name = sec.string("design", choices=tuple(DESIGNS))
     sc = case_module(name).build(sec, text)
-    sc.design = as_arrays(sc.design)
     sc.config = copy.deepcopy(cfg)
     sc.config_text = text or dump_toml(cfg)  # after validation: a valid config is always TOML
     return sc
-
-
-def as_arrays(tree):
-    """Every numeric leaf as a JAX array. equinox's filter_jit treats Python floats as
-    static (compiled in); as arrays, scenarios that differ only in numbers share one
-    compilation, and every gain can be traced, batched and differentiated."""
-    import jax
-    import jax.numpy as jnp
-
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x) if isinstance(x, (int, float, np.ndarray)) and not isinstance(x, bool) else x, tree)
 
 
 def load_scenario(path, overrides=()) -> Scenario:

@@ -27,6 +27,15 @@ from jax.flatten_util import ravel_pytree
 EXPLICIT_STABILITY = {"Tsit5": 3.5, "Dopri5": 3.3, "RK4": 2.8, "Euler": 2.0}
 
 
+def _key_name(k) -> str:
+    """A state pytree's path entry as a name: a dict key, a sequence index, else its text."""
+    if isinstance(k, jax.tree_util.DictKey):
+        return str(k.key)
+    if isinstance(k, jax.tree_util.SequenceKey):
+        return str(k.idx)
+    return str(k)
+
+
 def state_labels(y) -> list[str]:
     """Names of the flattened state components, e.g. 'eta[1,2]' (vessel 1's east position),
     'omega_zeta[2]', 'theta' (1-based indices as in config paths, in the order of ravel_pytree)."""
@@ -35,7 +44,7 @@ def state_labels(y) -> list[str]:
     labels = []
     leaves = jax.tree_util.tree_leaves_with_path(y)
     for path, leaf in leaves:
-        name = ".".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path)
+        name = ".".join(_key_name(k) for k in path)
         shape = np.shape(leaf)
         if shape == ():
             labels.append(name)
@@ -77,7 +86,10 @@ def stiffness_report(
     """
     if n_times is not None:
         n_samples = n_times
-    if hasattr(design, "design") and hasattr(design, "y0"):  # a Scenario
+    from ..cases import Scenario
+    from ..simulate import Trajectory
+
+    if isinstance(design, Scenario):
         sc = design
         design = sc.design
         if traj_or_y0 is None:
@@ -88,7 +100,7 @@ def stiffness_report(
                 raise RuntimeError(f"{sc.case}: {failure_reason(traj_or_y0)}")
     if traj_or_y0 is None:
         raise ValueError("stiffness_report needs a Trajectory or a state")
-    if hasattr(traj_or_y0, "ys") and hasattr(traj_or_y0, "ts"):
+    if isinstance(traj_or_y0, Trajectory):
         ts_all = np.asarray(traj_or_y0.ts)
         idx = np.unique(np.linspace(0, len(ts_all) - 1, min(n_samples, len(ts_all))).round().astype(int))
         ts = jnp.asarray(ts_all[idx])
