@@ -16,7 +16,7 @@ Table 3.1 prints the control law as "C f_2i_dot + M f_2i_ddot"; the derivation
 
 f_1i_dot, f_2i_dot and v_d_dot come from forward-mode autodiff along the
 trajectory; the dependence of f_2i_dot on the vessel's own yaw acceleration
-is resolved as in (3.59)-(3.61) by `resolve_acceleration`.
+is resolved as in (3.59)-(3.61) by `resolve_yaw_acceleration`.
 
 For speed under vmap over thousands of scenarios (benchmarks/RESULTS.md), the
 guidance layer is linearized once (`guidance_along`) instead of being evaluated
@@ -51,7 +51,7 @@ from ..paths import Path
 from ..schedules import Schedule
 from ..speed import SpeedAssignment
 from ..vessel import Vessel
-from .common import Design, jacobian_columns, quadratic_sum, resolve_acceleration, unit_rate
+from .common import Design, quadratic_sum, resolve_yaw_acceleration, unit_rate
 
 
 class GroupAgreement(Design):
@@ -125,15 +125,38 @@ class GroupAgreement(Design):
 
     def link_differences(self, x):
         """(B^T (x) I) x: x_heads[k] - x_tails[k] for every link k, shape (p, n)."""
-        if self.links is None:
+        links = self.graph_links()
+        if links is None:
             return linalg3.matmul(self.B.T, x)
-        return graph.link_differences(self.links, x)
+        return graph.link_differences(links, x)
 
     def link_sums(self, g):
         """(B (x) I) g: sum_k b_ik g_k for every vessel i, shape (r, n)."""
-        if self.links is None:
+        links = self.graph_links()
+        if links is None:
             return linalg3.matmul(self.B, g)
-        return graph.link_sums(self.links, g)
+        return graph.link_sums(links, g)
+
+    def graph_links(self):
+        """The edge list that evaluates B: the static `links` while they describe B, re-derived
+        from B when B is known at trace time and they do not (a B replaced by eqx.tree_at keeps
+        the old static field), None (the dense form) for a traced B of another shape."""
+        Bn = linalg3.known(self.B)
+        if Bn is not None:
+            if self.links is not None and graph.describes(self.links, Bn):
+                return self.links
+            return graph.links_of(Bn)
+        if self.links is not None and (self.links.r, self.links.p) == tuple(np.shape(self.B)):
+            return self.links
+        return None
+
+    def l1_block_diagonal(self):
+        """Whether L1 is block diagonal: from its values when known at trace time, else the static
+        field while its shape matches (3p x 3p)."""
+        known = graph.is_block_diagonal(self.L1, 3)
+        if known is not None:
+            return known
+        return self.L1_block_diagonal and np.shape(self.L1)[-1] == 3 * np.shape(self.B)[1]
 
     def formation_jet(self, t):
         """(l, l_dot, l_ddot) of the formation at t, each (r, 3), by nested jvps of the schedule."""
@@ -180,7 +203,7 @@ class GroupAgreement(Design):
     def link_energy(self, z):
         """|z|_L1^2 = z^T L1 z (3.17) of the stacked z (p, 3): O(p) with a block-diagonal L1
         (sum_k z_k^T L1_k z_k), the full quadratic form otherwise."""
-        if self.L1_block_diagonal:
+        if self.l1_block_diagonal():
             return jnp.sum(linalg3.quadratic(z, graph.diagonal_blocks(self.L1, 3)))
         return linalg3.quadratic(z.reshape(-1), self.L1)
 
@@ -245,13 +268,24 @@ class GroupAgreement(Design):
         return self.vessel_law_given(vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, jet)
 
     def vessel_law_given(self, vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, jet_i):
-        """`vessel_law` with the vessel's formation jet (l_i, l_i_dot, l_i_ddot) given.
+        """`vessel_law` with the vessel's formation jet (l_i, l_i_dot, l_i_ddot) given:
+        (tau_i, nu_dot_i, zeta_i) of `vessel_law_terms`."""
+        c = self.vessel_law_terms(vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, jet_i)
+        return c["tau"], c["nu_dot"], c["zeta"]
+
+    def vessel_law_terms(self, vessel, K_d, eta_i, nu_i, v_d, v_d_dot, alpha_i, jet_i):
+        """The control law (3.9) with its acceleration resolved (3.60), as a dict: tau, nu_dot,
+        zeta and f_2i with its time derivative f2_dot along the resolved motion (Design 2's
+        tracking laws read both, (3.95)).
         Also for all vessels at once: stacked `vessel`, K_d (r, 3, 3), eta_i, nu_i,
         alpha_i and the jet (r, 3), v_d and v_d_dot (3,) shared (no vmap over vessels).
 
         f_2i_dot = df_2i/dt along (R nu_i, nu_dot_i, v_d_dot, l_i_dot, l_i_ddot) is affine
-        in nu_dot_i: its part without nu_dot_i by one jvp, the columns of df_2i/dnu_i by
-        three (`jacobian_columns`); (3.60) is then solved in closed form.
+        in nu_dot_i, and f_2i depends on nu_i only through the yaw rate r_i = psi_dot_i
+        (f_1i of (3.1) depends on eta_i only through psi_i): f_2i_dot = f_2i_dot|_0 + d_i r_dot_i
+        with d_i = df_2i/dr_i, each by one jvp of the linearization. (3.60) then reads
+        (M_i - (M_i d_i) e_3^T) nu_dot_i = tau_0i - C_i nu_i - D_i nu_i, solved in closed form
+        (`resolve_yaw_acceleration`).
         """
         l_i, l_dot_i, l_ddot_i = jet_i
         psi = eta_i[..., 2]
@@ -259,8 +293,9 @@ class GroupAgreement(Design):
         f2, f2_lin = jax.linearize(self.f2_given, eta_i, nu_i, v_d, l_i, l_dot_i)
         zero, no_v = jnp.zeros_like(nu_i), jnp.zeros_like(v_d)
         f2_dot0 = f2_lin(eta_dot, zero, v_d_dot, l_dot_i, l_ddot_i)
-        df2_dnu = jacobian_columns(lambda n: f2_lin(zero, n, no_v, zero, zero), nu_i, linear=True)
-        f2, f2_dot0, df2_dnu = linalg3.materialize((f2, f2_dot0, df2_dnu))
+        yaw = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0], dtype=nu_i.dtype), nu_i.shape)
+        d = f2_lin(zero, yaw, no_v, zero, zero)
+        f2, f2_dot0, d = linalg3.materialize((f2, f2_dot0, d))
         zeta = nu_i - f2
         # Earth frame (Appendix D, (19)): K_d acts on x0_dot - v_d = R zeta, i.e. R^T K_d R on zeta;
         # for K_d = diag(a, a, b) the two forms coincide.
@@ -269,13 +304,9 @@ class GroupAgreement(Design):
         else:
             damp = linalg3.matvec(K_d, zeta)
         base = vessel.damping_force(nu_i, f2) + vessel.coriolis_force(nu_i, f2) - damp + alpha_i
-
-        def tau_fn(nu_dot):
-            return base + linalg3.matvec(vessel.M, f2_dot0 + linalg3.matvec(df2_dnu, nu_dot))
-
-        J = linalg3.matmul(vessel.M, df2_dnu)
-        tau, nu_dot = resolve_acceleration(tau_fn, J, vessel, nu_i)
-        return tau, nu_dot, zeta
+        tau0 = base + linalg3.matvec(vessel.M, f2_dot0)
+        tau, nu_dot = resolve_yaw_acceleration(tau0, linalg3.matvec(vessel.M, d), vessel, nu_i)
+        return {"tau": tau, "nu_dot": nu_dot, "zeta": zeta, "f2": f2, "f2_dot": f2_dot0 + d * nu_dot[..., 2:3]}
 
     # ------------------------------------------------------------- closed loop
     def coordination(self, t, eta, nu, theta, extra_input=None, links=None):
@@ -293,8 +324,8 @@ class GroupAgreement(Design):
         z, q, v_d, v_d_dot, theta_dot = g["z"], g["q"], g["v_d"], rate["v_d"], g["theta_dot"]
         alpha = self.synchronization_input(eta, z, links)
         inputs = alpha if extra_input is None else alpha + extra_input
-        tau, nu_dot, zeta = self.vessel_law_given(self.vessels, self.K_d, eta, nu, v_d, v_d_dot, inputs,
-                                                  self.formation_jet(t))
+        law = self.vessel_law_terms(self.vessels, self.K_d, eta, nu, v_d, v_d_dot, inputs, self.formation_jet(t))
+        tau, nu_dot, zeta = law["tau"], law["nu_dot"], law["zeta"]
         signals = {
             "x0": g["x0"],
             "z": z,
@@ -311,7 +342,8 @@ class GroupAgreement(Design):
             "beta": g["beta"],
         }
         return {"eta_dot": eta_dot, "theta_dot": theta_dot, "tau_command": tau, "nu_dot": nu_dot, "zeta": zeta,
-                "z": z, "q": q, "v_d": v_d, "v_d_dot": v_d_dot, "signals": signals}
+                "z": z, "q": q, "v_d": v_d, "v_d_dot": v_d_dot, "f2": law["f2"], "f2_dot": law["f2_dot"],
+                "signals": signals}
 
     def sync_lyapunov(self, z, zeta):
         """V_{z,zeta} of (3.44): sum_k P_k(z_k) + sum_i 1/2 zeta_i^T M_i zeta_i."""
