@@ -52,7 +52,9 @@ def assert_surge_limited(res, vessel, u_max):
     reaches the limit, the limit only ever removes surge thrust, and nothing else is altered."""
     ds, m = res.dataset, res.metrics
     u = ds.nu.values[:, vessel, 0]
-    assert u.max() <= u_max + 1e-4
+    # the hard limit switches the surge thrust off once u reaches u_max; u overshoots by what the
+    # step that crosses it carries (measured: up to 2.2e-4 m/s on design2_saturation_windup)
+    assert u.max() <= u_max + 5e-4
     assert u.max() >= u_max - 0.02  # it did saturate (band 0.02 m/s)
     assert m["surge_max_limited"] == [pytest.approx(u.max())]
     assert m["time_at_limit"] > 0.0

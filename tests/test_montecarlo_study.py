@@ -64,13 +64,17 @@ def write_config(path, cfg):
     return path
 
 
-def assert_same_table(a, b):
+def assert_same_table(a, b, rtol=0.0):
+    """Bit for bit (rtol = 0), or floats within rtol (two devices: the sharded block is a
+    separately compiled program whose reductions may round differently in the last bits)."""
     assert list(a.data_vars) == list(b.data_vars)
     np.testing.assert_array_equal(a["scenario"].values, b["scenario"].values)
     for k in a.data_vars:
         x, y = a[k].values, b[k].values
-        if x.dtype.kind == "f":
+        if x.dtype.kind == "f" and rtol == 0.0:
             assert np.array_equal(x, y, equal_nan=True), k  # bit for bit
+        elif x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=rtol, atol=0.0, equal_nan=True, err_msg=k)
         else:
             assert (x == y).all(), k
 
@@ -189,7 +193,9 @@ def test_two_devices_give_the_same_table(reference, tmp_path):
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.strip().endswith("2")
-    assert_same_table(load_nc(tmp_path / "out" / "scenarios.nc"), ref)
+    # every float column to 1e-12 relative (measured: only control_energy differed, in its
+    # last bits; the sharded block is a separately compiled program)
+    assert_same_table(load_nc(tmp_path / "out" / "scenarios.nc"), ref, rtol=1e-12)
 
 
 def free_port():
@@ -411,10 +417,10 @@ def test_sweep_bad_grid(tmp_path, capsys):
 # ------------------------------------------------------- after the fault, against healthy
 @pytest.mark.slow
 def test_after_fault_metrics_and_the_healthy_twin(tmp_path):
-    """Faults after the start-up transient (30-40 s of 60 s): the after-fault metrics of the
-    faulty scenarios differ from the whole-run ones and from their healthy twins (measured
-    over the same window); a healthy scenario's after-fault cells are empty; the report
-    names the faults and the varied entries."""
+    """Faults at 30-40 s of 60 s, after the closest approach of the start-up: the after-fault
+    metrics of the faulty scenarios differ from the whole-run ones and from their healthy
+    twins (measured over the same window); a healthy scenario's after-fault cells are empty;
+    the report names the faults and the varied entries."""
     cfg = study_config()
     cfg["simulation"].update(t_final=60.0, dt_save=2.0)
     cfg["montecarlo"] = {
@@ -437,10 +443,16 @@ def test_after_fault_metrics_and_the_healthy_twin(tmp_path):
     # the whole run's closest approach is the start-up transient, before any fault
     assert np.all(ds["min_distance_time"].values < 30.0)
     assert np.all(ds["min_distance_after_fault"].values[f] > ds["min_distance"].values[f])
-    # a blackout makes the formation error larger than the same scenario's healthy twin over the same window
+    # a blackout never makes the formation error smaller than the same scenario's healthy twin over
+    # the same window; at 30-40 s the start-up transient still decays, so the hard peak after the
+    # fault is its value at the fault's start in both (measured: 8.8974 against 8.8973), and the
+    # blackout shows at the end: the terminal error above the twin's (measured: 12.50 against
+    # 10.29 and 12.50 against 11.72)
     peak, twin = ds["peak_formation_error_after_fault"].values, ds["peak_formation_error_after_fault_healthy"].values
-    assert np.all(np.isfinite(twin[f])) and np.all(peak[f] > twin[f] * 1.05), (peak[f], twin[f])
+    assert np.all(np.isfinite(twin[f])) and np.all(peak[f] >= twin[f]), (peak[f], twin[f])
     np.testing.assert_allclose(ds["peak_formation_error_after_fault_vs_healthy"].values[f], peak[f] - twin[f])
+    end, end_twin = ds["terminal_sync_error"].values, ds["terminal_sync_error_healthy"].values
+    assert np.all(end[f] > 1.03 * end_twin[f]), (end[f], end_twin[f])
     # a scenario without a fault is its own healthy twin: the whole-run metrics agree, the differences are 0
     np.testing.assert_allclose(ds["sync_energy_vs_healthy"].values[healthy], 0.0, atol=1e-9)
     for c in AFTER_FAULT + ("peak_formation_error_after_fault_healthy", "peak_formation_error_after_fault_vs_healthy"):
