@@ -384,3 +384,22 @@ def test_feedback_phase_lines_only_when_enabled(capsys):
     from types import SimpleNamespace
 
     assert Feedback.for_args(SimpleNamespace(quiet=False)).enabled is False  # pytest's streams are no terminal
+
+
+@pytest.mark.unit
+def test_solving_bar_postfix_before_and_after_the_first_block(capsys):
+    """The worst-case search notes its phase on the bar; a note given before the first block
+    (while compiling) appears once the bar exists, and a silent bar takes notes too."""
+    from formation_jax.experiments.feedback import Solving
+
+    Solving(False, 10, 0, "worst", "design1").postfix("initial, best 1")  # silent: no error, no output
+    assert capsys.readouterr().err == ""
+    bar = Solving("always", 10, 0, "worst", "design1")
+    bar.postfix("initial, best 15.03")
+    bar.update(4)
+    bar.postfix("cma, best 15")
+    bar.update(6)
+    bar.close()
+    err = capsys.readouterr().err
+    assert "compiling the Design 1 solve" in err and "compiled and solved the first 4 scenarios" in err
+    assert "initial, best 15.03" in err and "cma, best 15" in err and "10/10" in err

@@ -39,6 +39,7 @@ class Solving:
         self.on = enabled(progress)
         self.total, self.initial, self.desc = int(total), int(initial), desc
         self.bar = None
+        self.note = ""
         self.t0 = time.perf_counter()
         if self.on and self.initial < self.total:
             about = COMPILE_S.get(design)
@@ -54,8 +55,16 @@ class Solving:
 
             self.bar = tqdm(total=self.total, initial=self.initial + k, unit="scenario", desc=self.desc,
                             smoothing=0.1, file=sys.stderr)
+            if self.note:
+                self.bar.set_postfix_str(self.note)
         else:
             self.bar.update(k)
+
+    def postfix(self, text: str) -> None:
+        """A short note after the bar (the worst-case search's phase and best value so far)."""
+        self.note = text
+        if self.bar is not None:
+            self.bar.set_postfix_str(text)
 
     def close(self) -> None:
         if self.bar is not None:
