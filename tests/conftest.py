@@ -8,6 +8,7 @@ ran a solve". FORMATION_JAX_NO_SOLVE=1 puts every test under that guard, module
 fixtures included (a way to find more candidates for the tier: the tests that pass under it).
 """
 
+import gc
 import os
 
 import jax
@@ -37,6 +38,18 @@ def pytest_collection_modifyitems(config, items):
         if module(item) in _ONE_WORKER:
             item.add_marker(pytest.mark.xdist_group(module(item)))
     items.sort(key=lambda it: _FIRST.index(module(it)) if module(it) in _FIRST else len(_FIRST))
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """After each module, drop its compiled programs (jax.clear_caches). A worker of the
+    default suite compiles several hundred programs; kept all at once they grew a worker
+    to 7 GB, and a worker that had compiled for ~20 minutes aborted inside XLA twice
+    (a segmentation fault while compiling, an abort while writing the cache). The next
+    module that needs a program again loads it from JAX's persistent cache."""
+    yield
+    jax.clear_caches()
+    gc.collect()
 
 
 class SolveInUnitTest(AssertionError):

@@ -226,29 +226,47 @@ def test_design3_cases_agree_with_the_radau_reference(design3_run):
     assert np.isfinite(float(out.sync_energy)) and float(out.sync_energy) > 0
 
 
-@pytest.mark.slow
-def test_design3_outcome_gradients_forward_reverse_and_central_differences():
-    """sync_energy of D3-1 over 2 s through Rodas5P: forward and reverse mode (diffrax's ForwardMode,
-    RecursiveCheckpointAdjoint) against central differences, and against each other (measured:
-    dJ/dK_d[3] -9.544632e-7 against -9.544635e-7 by differences). The results are keyed by the
-    canonical spelling of each path: initial.eta[1][3] asked, initial.eta[1,3] returned."""
+D3_WRT = ["gains.K_d[3]", "initial.eta[1][3]"]  # results keyed canonically: initial.eta[1,3]
+
+
+def _design3_gradients(modes):
+    """sync_energy of D3-1 over 2 s through Rodas5P in the given modes, with central differences
+    (steps 1e-4 relative for the gain, 1e-4 rad for the heading)."""
     from formation_jax.experiments.sensitivity import metric_value, problem, sensitivity
     from formation_jax.simulate import SolverSettings
 
     cfg = ROOT / "configs" / "design3_case1.toml"
-    wrt = ["gains.K_d[3]", "initial.eta[1][3]"]
     st = SolverSettings(solver="Rodas5P", rtol=1e-8, atol=1e-8, max_steps=100000, pcoeff=0.3, icoeff=0.4)
-    res = {m: sensitivity(cfg, "sync_energy", wrt, mode=m, t_final=2.0, settings=st) for m in ("forward", "reverse")}
-    assert sorted(res["forward"].gradient) == sorted(res["reverse"].gradient) == ["gains.K_d[3]", "initial.eta[1,3]"]
-    pb = problem(cfg, "sync_energy", wrt, t_final=2.0, settings=st)
-    f = metric_value(pb)
-    v0 = pb.values()
+    res = {m: sensitivity(cfg, "sync_energy", D3_WRT, mode=m, t_final=2.0, settings=st) for m in modes}
+    pb = problem(cfg, "sync_energy", D3_WRT, t_final=2.0, settings=st)
+    f, v0 = metric_value(pb), pb.values()
+    fd = {}
     for path, h in (("gains.K_d[3]", 1e-4 * abs(float(v0["gains.K_d[3]"]))), ("initial.eta[1,3]", 1e-4)):
         x = float(v0[path])
-        fd = (float(f({**v0, path: jnp.asarray(x + h)})) - float(f({**v0, path: jnp.asarray(x - h)}))) / (2 * h)
-        for mode, r in res.items():
-            assert r.differentiable and not r.warnings
-            assert abs(float(r.gradient[path]) - fd) <= 1e-4 * abs(fd), (mode, path, float(r.gradient[path]), fd)
+        fd[path] = (float(f({**v0, path: jnp.asarray(x + h)})) - float(f({**v0, path: jnp.asarray(x - h)}))) / (2 * h)
+    for mode, r in res.items():
+        assert sorted(r.gradient) == ["gains.K_d[3]", "initial.eta[1,3]"]
+        assert r.mode == mode and r.differentiable and not r.warnings
+        for path, g in fd.items():
+            assert abs(float(r.gradient[path]) - g) <= 1e-4 * abs(g), (mode, path, float(r.gradient[path]), g)
+    return res
+
+
+@pytest.mark.slow
+def test_design3_forward_mode_gradients_through_rodas5p_match_central_differences():
+    """Forward mode (diffrax's ForwardMode) through Rodas5P on D3-1 against central differences
+    (measured: dJ/dK_d[3] -9.544632e-7 against -9.544635e-7 by differences). The paths are asked
+    as initial.eta[1][3] and returned under their canonical spelling initial.eta[1,3]."""
+    _design3_gradients(["forward"])
+
+
+@pytest.mark.slow
+@pytest.mark.heavy
+def test_design3_reverse_mode_gradients_through_rodas5p_match_forward_mode_and_differences():
+    """Reverse mode (RecursiveCheckpointAdjoint) as well: against the differences and against forward
+    mode to 1e-6. Heavy: with reverse mode the test took 219 s and 4.7 GB with a cold cache."""
+    res = _design3_gradients(["forward", "reverse"])
+    for path in res["forward"].gradient:
         assert float(res["forward"].gradient[path]) == pytest.approx(float(res["reverse"].gradient[path]), rel=1e-6)
     assert res["forward"].value == pytest.approx(res["reverse"].value, rel=1e-10)
 
