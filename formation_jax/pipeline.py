@@ -12,7 +12,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .metrics import solver_stats, summarize
+from .metrics import converge, solver_stats, summarize
 from .results import to_dataset, write_netcdf
 from .simulate import Trajectory, failure_reason, observations, signals
 
@@ -53,7 +53,9 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
         sig = signals(scenario.design, traj)
         obs = observations(scenario.design, traj)
     ds = to_dataset(scenario, traj, sig)
-    m = scenario.module.metrics(scenario, ds)
+    conv = convergence_metrics(scenario, traj.ts, obs)
+    m = scenario.module.metrics(scenario, ds, conv)
+    m.update(conv)
     m.update(safety_metrics(scenario, traj.ts, obs))
     m.update(outcome.as_dict())
     m["solver"] = solver_stats(traj, scenario.settings)
@@ -74,6 +76,18 @@ def safety_metrics(scenario, ts, obs) -> dict:
                        jnp.asarray(opts.get("safety_distance", 10.0), float),
                        jnp.asarray(opts["coordination_threshold"], float))
     return s.as_dict()
+
+
+_converge_jit = eqx.filter_jit(converge)
+
+
+def convergence_metrics(scenario, ts, obs) -> dict:
+    """metrics.Convergence of a single run from its Observation series, by the code a batch
+    runs inside its solve (metrics.converge), with the thresholds of the config's [report]."""
+    opts = scenario.options
+    c = _converge_jit(jnp.asarray(ts, float), obs, jnp.asarray(opts.get("coordination_threshold", 0.1), float),
+                      jnp.asarray(opts.get("path_threshold", 1.0), float))
+    return c.as_dict()
 
 
 def write_outputs(scenario, result: RunResult, outdir, plots: bool = True, command: str = "run",

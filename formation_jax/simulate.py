@@ -32,7 +32,7 @@ ROOT_FINDER_KEYS = ("root_finder", "root_find_max_steps", "newton_rtol", "newton
 
 if TYPE_CHECKING:
     from .closed_loop import Observation
-    from .metrics import Outcomes, SafetySummary
+    from .metrics import Convergence, Outcomes, SafetySummary
 
 
 class SolverSettings(eqx.Module):
@@ -170,6 +170,7 @@ class RunSummary(eqx.Module):
     final_state: dict
     summary: SafetySummary
     outcomes: Outcomes
+    convergence: Convergence
 
 
 def integrate(vector_field, y0, ts, settings: SolverSettings, jump_ts, saveat: diffrax.SaveAt, *, t0=None,
@@ -217,15 +218,15 @@ def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, 
 
 
 def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), safety_distance=10.0,
-                  coordination_threshold=0.1, window=None, healthy_of=None) -> RunSummary:
-    """Integrate and keep only the metrics (metrics.SafetySummary and metrics.Outcomes) and
+                  coordination_threshold=0.1, window=None, healthy_of=None, path_threshold=1.0) -> RunSummary:
+    """Integrate and keep only the metrics (metrics.SafetySummary, metrics.Outcomes, metrics.Convergence) and
     the final state: the states at `ts` are saved during the solve and the closed loop's
     Observation is evaluated on them afterwards inside the same compiled call, and the
     outcome integrals are accumulated as extra states (outcomes.solve_observed); only the
     metrics and the final state leave the call. `window` (a metrics.FaultWindow; default the design's own) says where the
     after-fault metrics start; `healthy_of`: the faulty design whose window a healthy twin
     is measured over. Pure: vmap it over scenarios (experiments.batch)."""
-    from .metrics import fault_window, summarize
+    from .metrics import converge, fault_window, summarize
     from .outcomes import solve_observed
 
     ts = jnp.asarray(ts, dtype=float)
@@ -243,6 +244,7 @@ def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), s
         final_state=final,
         summary=summarize(ts, obs, design.faults, safety_distance, coordination_threshold, window),
         outcomes=outcomes,
+        convergence=converge(ts, obs, coordination_threshold, path_threshold),
     )
 
 

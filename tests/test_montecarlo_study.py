@@ -57,6 +57,14 @@ def assert_row_equals_run(ds, i, m):
     for c, v in row.items():
         got = float(ds[c].values[i])
         assert got == pytest.approx(v, rel=1e-6, abs=1e-9, nan_ok=True), c
+    # the thesis-report names of metrics.json (z_inf_final, coordination_time_s, ...) are the
+    # convergence columns under another name
+    from formation_jax.metrics.convergence import DESIGN_NAMES
+
+    named = {k: v for names in DESIGN_NAMES.values() for k, v in names.items() if k in m}
+    assert "coordination_time_s" in named and ("z_inf_final" in named or "z1_inf_final" in named)
+    for k, c in named.items():
+        assert float(ds[c].values[i]) == pytest.approx(m[k], rel=1e-6, abs=1e-9, nan_ok=True), k
 
 
 def write_config(path, cfg):

@@ -150,15 +150,15 @@ def build(sec: C.Section, text: str = "") -> Scenario:
 
 
 # ------------------------------------------------------------------ metrics
-def metrics(sc: Scenario, ds) -> dict:
-    """Documented scalar metrics (README, 'Output format')."""
+def metrics(sc: Scenario, ds, conv: dict) -> dict:
+    """Documented scalar metrics (README, 'Output format'); `conv`: the run's convergence metrics."""
     from .. import metrics as M
 
     t = ds.time.values
     s1 = M.inf_norm(ds.s1.values, 2)  # (T, r)
     bt = M.inf_norm(ds.b_tilde.values, 2)  # (T, r)
     b = np.asarray(sc.design.disturbance)
-    out = guidance_metrics(sc, ds, formation=sc.design.guidance.formation)
+    out = guidance_metrics(sc, ds, conv, formation=sc.design.guidance.formation)
     surge, U = out["surge_final"], out["U_d_final"]
     out.update({
         "s1_inf_final": float(s1[-1].max()),

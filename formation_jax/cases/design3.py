@@ -167,7 +167,7 @@ def build(sec: C.Section, text: str = "") -> Scenario:
     zeta0 = isec.array("zeta", (3,))
     om0 = isec.array("omega_zeta", (3,), np.zeros(3))
     isec.finish()
-    options = C.report_options(sec.section("report", None), {"coordination_threshold": 1.0, "settle_margin": 100.0, "end_window": 100.0, "after": None})
+    options = C.report_options(sec.section("report", None), {"coordination_threshold": 1.0, "path_threshold": 1.0, "settle_margin": 100.0, "end_window": 100.0, "after": None})
     sec.finish()
     design = LosManeuvering(
         vessels=stack(vessels),
@@ -184,9 +184,12 @@ def build(sec: C.Section, text: str = "") -> Scenario:
 
 
 # ------------------------------------------------------------------ metrics
-def metrics(sc: Scenario, ds) -> dict:
-    """Documented scalar metrics (README, 'Output format')."""
+def metrics(sc: Scenario, ds, conv: dict) -> dict:
+    """Documented scalar metrics (README, 'Output format'); `conv`: the run's convergence
+    metrics (metrics.convergence), whose z1_inf_initial, z1_inf_final and coordination_time_s
+    are the thesis's names for formation_error_initial, formation_error_final, coordination_time."""
     from .. import metrics as M
+    from ..metrics.convergence import report_names
 
     t = ds.time.values
     z1inf = M.inf_norm(ds.z1.values, (1, 2))
@@ -195,7 +198,7 @@ def metrics(sc: Scenario, ds) -> dict:
     s = np.abs(ds.along_track.values)
     s1 = ds.sigma1.values
     thr = sc.options["coordination_threshold"]
-    t_coord = M.settling_time(t, z1inf, thr)
+    t_coord = conv["coordination_time"]
     unc = z1inf >= thr
     after = t >= (t_coord + sc.options["settle_margin"]) if np.isfinite(t_coord) else np.zeros_like(t, bool)
     fv = ds.frame_velocity.values
@@ -211,18 +214,15 @@ def metrics(sc: Scenario, ds) -> dict:
         formation_speed=fv[:, 0], path_following=s1, formation_l=l, vessels=sc.design.vessels,
         after=sc.options.get("after"),
     )
-    return faults | {
+    return faults | report_names(sc.design_name, conv) | {
         "z1_inf_end_max": float(z1inf[end].max()),
         "zeta3_tilde_end_max": float(zt[end].max()),
         "cross_track_end_max": float(e[end].max()),
         "along_track_end_max": float(s[end].max()),
         "end_window_s": float(sc.options["end_window"]),
-        "z1_inf_final": float(z1inf[-1]),
         "zeta3_tilde_final": float(zt[-1]),
         "cross_track_final": float(e[-1]),
         "along_track_final": float(s[-1]),
-        "z1_inf_initial": float(z1inf[0]),
-        "coordination_time_s": t_coord,
         "sigma1_max_while_uncoordinated": float(s1[unc].max()) if unc.any() else 0.0,
         # distance F is driven by its nominal motion U_d sigma_1 (3.153) before |z1|_inf < threshold
         "frame_travel_before_coordination_m": _travel(t, ds.U_d.values * s1, t_coord),

@@ -96,19 +96,22 @@ class StudySummary(eqx.Module):
 
     coordination_threshold: float = eqx.field(static=True, default=0.1)
     healthy: bool = eqx.field(static=True, default=False)
+    path_threshold: float = eqx.field(static=True, default=1.0)
 
     def __call__(self, design, y0, ts, settings, safety_distance):
         from ..metrics import table
         from ..simulate import solve_summary
 
         rs = solve_summary(design, y0, ts, settings, safety_distance=safety_distance,
-                           coordination_threshold=self.coordination_threshold)
-        m = table.row(rs.summary, rs.outcomes)
+                           coordination_threshold=self.coordination_threshold, path_threshold=self.path_threshold)
+        m = table.row(rs.summary, rs.outcomes, rs.convergence)
         ok = rs.success
         if self.healthy:
             hs = solve_summary(without_faults(design), y0, ts, settings, safety_distance=safety_distance,
-                               coordination_threshold=self.coordination_threshold, healthy_of=design)
-            m = table.with_healthy(m, {k: jnp.where(hs.success, v, jnp.nan) for k, v in table.row(hs.summary, hs.outcomes).items()})
+                               coordination_threshold=self.coordination_threshold, healthy_of=design,
+                               path_threshold=self.path_threshold)
+            m = table.with_healthy(m, {k: jnp.where(hs.success, v, jnp.nan)
+                                       for k, v in table.row(hs.summary, hs.outcomes, hs.convergence).items()})
         return {"success": ok, "result_code": rs.result_code, "num_steps": rs.num_steps,
                 "num_rejected_steps": rs.num_rejected_steps, "metrics": m, "final": rs.final_state}
 

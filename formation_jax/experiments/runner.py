@@ -248,7 +248,9 @@ def study_constants(base: Base):
 
 
 def engine_for(base: Base, width: int, safety_distance: float, devices=None, healthy: bool = False) -> Engine:
-    summary = StudySummary(float(base.scenario.options.get("coordination_threshold", 0.1)), healthy=bool(healthy))
+    opts = base.scenario.options
+    summary = StudySummary(float(opts.get("coordination_threshold", 0.1)), healthy=bool(healthy),
+                           path_threshold=float(opts.get("path_threshold", 1.0)))
     return Engine(base.scenario.ts, base.scenario.settings, width=width, devices=devices, summary=summary,
                   safety_distance=safety_distance, constants=study_constants(base))
 

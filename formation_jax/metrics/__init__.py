@@ -9,12 +9,19 @@
     smooth    Outcomes: differentiable metrics (energies by quadrature of the solve,
               power-mean peaks); the solve that accumulates them is outcomes.py
     report    NumPy report metrics of a single run on its Dataset (per design, Ch. 4 cases)
-    table     the columns of a study or sweep table: every safety and outcome metric
+    convergence  Convergence / converge: initial, final and largest formation and path
+              errors, coordination and path-convergence times, from the same Observation
+              series; pure JAX, in a batch as in a single run
+    table     the columns of a study or sweep table: every safety, outcome and convergence metric
 
-A single run's metrics.json holds all of them; a study's table holds safety + smooth,
-the same numbers for the same scenario.
+A single run's metrics.json holds all of them; a study's table holds safety, smooth and
+convergence, the same numbers for the same scenario. The rest of metrics.json (report) is
+not in a table yet: lists per vessel, the fault cases' drift samples, Design 2's tracking
+and estimation errors, Design 3's end-window maxima.
 """
 
+from .convergence import NAMES as CONVERGENCE_NAMES  # noqa: F401
+from .convergence import Convergence, converge  # noqa: F401
 from .report import (  # noqa: F401
     fault_case_metrics,
     fault_events,

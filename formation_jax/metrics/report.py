@@ -1,7 +1,7 @@
 """Report metrics of a single run: NumPy, on its saved Dataset (the per-design rows of
 metrics.json: cases/design*.metrics, and the fault-case metrics of the thesis's Ch. 4,
 docs/chapter4.md). They read the full trajectory, so a study's table does not carry
-them (it carries the safety and outcome metrics, metrics/table.py)."""
+them (it carries the safety, outcome and convergence metrics, metrics/table.py)."""
 
 from __future__ import annotations
 

@@ -1,11 +1,11 @@
-"""The metrics a study or sweep table carries: every safety metric (safety.py) and every
-outcome metric (smooth.py) of a scenario, the same numbers a single run writes into
-metrics.json; with a healthy twin also each metric of the same scenario without its
+"""The metrics a study or sweep table carries: every safety metric (safety.py), every
+outcome metric (smooth.py) and every convergence metric (convergence.py) of a scenario,
+the same numbers a single run writes into metrics.json; with a healthy twin also each metric of the same scenario without its
 faults (NAME_healthy, measured over the faulty scenario's window) and the difference
 NAME_vs_healthy = NAME - NAME_healthy (positive: larger than healthy).
 
     columns()              the metric columns (pairs as NAME_1, NAME_2)
-    row(safety, outcomes)  {column: float scalar} (pure JAX, inside the vmapped solve)
+    row(safety, outcomes, convergence)  {column: float scalar} (pure JAX, inside the vmapped solve)
     from_metrics(m)        the same columns from a run's metrics.json dict
 """
 
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+from .convergence import NAMES as CONVERGENCE
 from .safety import BOOLEAN, PAIRS, SUMMARY_FIELDS
 from .smooth import NAMES
 
@@ -26,15 +27,15 @@ def columns(healthy: bool = False) -> list[str]:
     out = []
     for name in SUMMARY_FIELDS:
         out += [f"{name}_1", f"{name}_2"] if name in PAIRS else [name]
-    out += list(NAMES)
+    out += list(NAMES) + list(CONVERGENCE)
     if healthy:
         rel = [c for c in out if c not in NOT_RELATIVE]
         out += [f"{c}_healthy" for c in rel] + [f"{c}_vs_healthy" for c in rel]
     return out
 
 
-def row(safety, outcomes) -> dict:
-    return {**safety.columns(), **outcomes.columns()}
+def row(safety, outcomes, convergence) -> dict:
+    return {**safety.columns(), **outcomes.columns(), **convergence.columns()}
 
 
 def with_healthy(row_faulty: dict, row_healthy: dict) -> dict:
@@ -64,7 +65,7 @@ def from_metrics(m: dict) -> dict:
             out[name] = float(v) if not (isinstance(v, float) and math.isnan(v)) else math.nan
         else:
             out[name] = float(v)
-    out.update({k: float(m[k]) for k in NAMES})
+    out.update({k: float(m[k]) for k in NAMES + CONVERGENCE})
     return out
 
 
@@ -72,7 +73,7 @@ def from_metrics(m: dict) -> dict:
 _UNITS = {
     "min_distance": "m", "min_distance_time": "s", "fault_start": "s", "min_distance_after_fault": "m",
     "min_distance_after_fault_time": "s", "peak_formation_error_after_fault": "", "peak_path_error_after_fault": "",
-    "recoordination_time": "s", "time_at_limit": "s", "control_energy": "N² s", "min_distance_smooth": "m",
+    "recoordination_time": "s", "time_at_limit": "s", "coordination_time": "s", "path_convergence_time": "s", "control_energy": "N² s", "min_distance_smooth": "m",
 }
 
 
@@ -81,6 +82,7 @@ def unit(column: str) -> str:
     energies and terminal errors are weighted by L1, P, L). The formation and path errors
     |z|_inf, |q|_inf are the largest entry of a vector of metres and radians: "m or rad"."""
     base = column.removesuffix("_vs_healthy").removesuffix("_healthy")
-    if base in ("peak_formation_error_after_fault", "peak_path_error_after_fault"):
+    if base in ("peak_formation_error_after_fault", "peak_path_error_after_fault") or base in CONVERGENCE[:5] + (
+            "path_error_at_coordination",):
         return "m or rad"
     return _UNITS.get(base, "")
