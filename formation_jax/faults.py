@@ -43,9 +43,11 @@ from typing import ClassVar
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from . import linalg3
+from .fields import as_floats
 from .kinematics import rotate
 from .vessel import Vessel
 
@@ -53,8 +55,9 @@ NEVER = jnp.inf
 
 
 def _floats(x):
-    """A fault parameter as a float array (scalar or vector)."""
-    return jnp.asarray(x, dtype=float)
+    """A fault parameter as a float array (scalar or vector): NumPy for numbers given on the
+    host (a config's), JAX for JAX arrays and tracers (fields.as_array)."""
+    return as_floats(x)
 
 
 def _softplus(x, k):
@@ -195,7 +198,7 @@ class Effectiveness(AbstractActuation):
 
 def blackout(mask, start=0.0, end=NEVER, smooth=False, sharpness=10.0) -> Effectiveness:
     """Loss of propulsion: tau_i = 0 (Sec. 4.2.2.2), effectiveness 0 in all three DOFs."""
-    return Effectiveness(mask=mask, delta=jnp.zeros(3), start=start, end=end, smooth=smooth, sharpness=sharpness)
+    return Effectiveness(mask=mask, delta=np.zeros(3), start=start, end=end, smooth=smooth, sharpness=sharpness)
 
 
 class SurgeLimit(AbstractActuation):

@@ -211,7 +211,7 @@ def _schedule_initial(where):
     def write(d, y0, v):
         s = where(d)
         v = jnp.asarray(v, float)
-        deltas = s.deltas
+        deltas = jnp.asarray(s.deltas)  # NumPy when the config built it
         if deltas.shape[0]:
             deltas = deltas.at[0].add(s.initial - v)
         return eqx.tree_at(lambda x: (where(x).initial, where(x).deltas), d, (v, deltas)), y0

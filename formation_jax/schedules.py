@@ -20,6 +20,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def filter_step_response(x, order: int):
@@ -79,30 +80,38 @@ def _time_derivative(f):
     return df
 
 
+def _namespace(*trees):
+    """jax.numpy if any leaf is a JAX array (a tracer under jit or vmap), else NumPy: a config's
+    schedules are built on the host, as the modules' fields are (fields.py)."""
+    return jnp if any(isinstance(v, jax.Array) for v in jax.tree_util.tree_leaves(trees)) else np
+
+
 def constant(value) -> Schedule:
     """A signal that never changes."""
-    value = jnp.asarray(value, dtype=float)
+    xp = _namespace(value)
+    value = xp.asarray(value, dtype=float)
     return Schedule(
         initial=value,
-        times=jnp.zeros((0,)),
-        deltas=jnp.zeros((0,) + value.shape),
-        bandwidths=jnp.zeros((0,)),
+        times=xp.zeros((0,)),
+        deltas=xp.zeros((0,) + value.shape),
+        bandwidths=xp.zeros((0,)),
         order=3,
     )
 
 
 def steps(initial, changes, order: int = 3) -> Schedule:
     """Build a Schedule from `initial` and a list of (time, new_value, bandwidth)."""
-    initial = jnp.asarray(initial, dtype=float)
+    xp = _namespace(initial, changes)
+    initial = xp.asarray(initial, dtype=float)
     if not changes:
         return constant(initial)
     changes = sorted(changes, key=lambda c: c[0])
-    values = [initial] + [jnp.asarray(v, dtype=float) for _, v, _ in changes]
-    deltas = jnp.stack([values[k + 1] - values[k] for k in range(len(changes))])
+    values = [initial] + [xp.asarray(v, dtype=float) for _, v, _ in changes]
+    deltas = xp.stack([values[k + 1] - values[k] for k in range(len(changes))])
     return Schedule(
         initial=initial,
-        times=jnp.asarray([c[0] for c in changes], dtype=float),
+        times=xp.asarray([c[0] for c in changes], dtype=float),
         deltas=deltas,
-        bandwidths=jnp.asarray([c[2] for c in changes], dtype=float),
+        bandwidths=xp.asarray([c[2] for c in changes], dtype=float),
         order=order,
     )

@@ -159,12 +159,30 @@ def set_path(cfg: dict, path, value) -> dict:
     keys are created (the validator then rejects keys it does not know). [i, j] on a matrix
     written as its diagonal (a list of n numbers) addresses the full n x n matrix, which is
     written out with zeros off the diagonal."""
-    return _set(copy.deepcopy(cfg), parse_path(path), value, ())
+    return set_path_in(copy_tree(cfg), path, value)
+
+
+def set_path_in(cfg: dict, path, value) -> dict:
+    """set_path on cfg itself (no copy of it; `value` is copied): for a config the caller
+    has copied already, such as a study's scenario with several varied entries."""
+    return _set(cfg, parse_path(path), value, ())
+
+
+def copy_tree(x):
+    """A deep copy of a config (dicts, lists, numbers, strings, as TOML gives them), ~5x
+    faster than copy.deepcopy on them; anything else is copy.deepcopy'd."""
+    if isinstance(x, dict):
+        return {k: copy_tree(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [copy_tree(v) for v in x]
+    if x is None or isinstance(x, (str, int, float, bool)):
+        return x
+    return copy.deepcopy(x)
 
 
 def _set(node, path, value, here):
     if not path:
-        return copy.deepcopy(value)
+        return copy_tree(value)
     k, rest = path[0], path[1:]
     where = format_path(here)
     if isinstance(k, str):

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import ConfigError, Section, parse_number
-from ..config.paths import check_path, element_path, format_path, get_path, has_path, parse_path, set_path
+from ..config.paths import check_path, copy_tree, element_path, format_path, get_path, has_path, parse_path, set_path_in
 
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
 
@@ -307,7 +307,7 @@ def draw(study: Study, i: int) -> dict:
 
 def apply(study: Study, cfg: dict, draws: dict) -> tuple[dict, dict]:
     """(config of the scenario, {path: value as set}) for one scenario's draws."""
-    out = copy.deepcopy({k: v for k, v in cfg.items() if k != "montecarlo"})
+    out = copy_tree({k: v for k, v in cfg.items() if k != "montecarlo"})
     applied = {}
     for it in study.items:
         v = draws[it.path]
@@ -318,7 +318,7 @@ def apply(study: Study, cfg: dict, draws: dict) -> tuple[dict, dict]:
             elif it.relative_to is not None:
                 v = _numeric(get_path(out, it.relative_to), it.relative_to) + v
             v = v.tolist() if v.ndim else float(v)
-        out = set_path(out, it.path, v)
+        out = set_path_in(out, it.path, v)
         applied[it.path] = v
     return out, applied
 
