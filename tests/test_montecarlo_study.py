@@ -494,7 +494,7 @@ def test_report_names_ties_and_degenerate_columns():
 def test_feedback_phase_line_bars_and_quiet(capsys):
     """No solve: the compile phase line, then a bar that starts after the first block (its
     rate excludes the compilation), a writing bar; nothing when not on a terminal."""
-    from formation_jax.experiments.feedback import Solving, Writing
+    from formation_jax.feedback import Solving, Writing
 
     s = Solving("always", 32, 0, "montecarlo", "design2")
     err = capsys.readouterr().err

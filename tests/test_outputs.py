@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from formation_jax.cli import main
-from formation_jax.cli.feedback import Feedback
+from formation_jax.feedback import Feedback
 from formation_jax.cli.main import interrupted_message
 from formation_jax.config import ConfigError
 from formation_jax.outputs import MARKER, check_folder, marker_command, open_folder, write_folder
@@ -390,7 +390,7 @@ def test_feedback_phase_lines_only_when_enabled(capsys):
 def test_solving_bar_postfix_before_and_after_the_first_block(capsys):
     """The worst-case search notes its phase on the bar; a note given before the first block
     (while compiling) appears once the bar exists, and a silent bar takes notes too."""
-    from formation_jax.experiments.feedback import Solving
+    from formation_jax.feedback import Solving
 
     Solving(False, 10, 0, "worst", "design1").postfix("initial, best 1")  # silent: no error, no output
     assert capsys.readouterr().err == ""

@@ -5,7 +5,8 @@
     main.py       `main(argv)`: parse, run the command, map errors to exit codes (messages on stderr)
     commands.py   run, reproduce, validate, show, plot, compare, stiffness, animate, montecarlo, sweep
     gradients.py  sensitivity and tune (their table and tornado plot)
-    feedback.py   phase lines with elapsed time and counters on a terminal
+
+What a command shows while it works is formation_jax.feedback.
 
 Nothing here imports JAX at module level: `formation-jax --help` and every
 `COMMAND --help` answer without loading it; each command imports what it needs.

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from .exits import EXIT_FAILED, EXIT_OK
-from .feedback import Feedback
+from ..feedback import Feedback
 
 DESIGN_TITLES = {"design1": "Design 1", "design2": "Design 2", "design3": "Design 3"}
 

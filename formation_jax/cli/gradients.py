@@ -15,7 +15,7 @@ import csv
 import json
 
 from .exits import EXIT_OK
-from .feedback import Feedback
+from ..feedback import Feedback
 
 
 def _check_n(n):

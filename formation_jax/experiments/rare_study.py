@@ -165,11 +165,11 @@ def rare_estimate(cfg: dict, study: Study, base, engine, plain_table: dict, stor
 
 
 class Levels:
-    """What the subset simulation tells the user (stderr, on a terminal, experiments.feedback):
+    """What the subset simulation tells the user (stderr, on a terminal, formation_jax.feedback):
     a line per level (its threshold and P so far) and a bar over the chain steps' solves."""
 
     def __init__(self, progress, rare: Rare, n: int):
-        from .feedback import enabled
+        from ..feedback import enabled
 
         self.on, self.rare, self.n = enabled(progress), rare, n
         self.bar, self.p, self.t0 = None, 1.0, time.perf_counter()

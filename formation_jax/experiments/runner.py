@@ -262,7 +262,7 @@ def run_source(source, base: Base, engine: Engine, store=None, chunk: int = 64, 
     Returns (table dict or None on processes other than 0, timing: this process's seconds
     of building, solving (incl. compilation) and in all, and the scenarios it computed)."""
     from .distributed import Processes
-    from .feedback import Solving
+    from ..feedback import Solving
 
     procs = processes or Processes()
     N = source.n

@@ -146,7 +146,7 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
         ds.attrs["rare"] = json.dumps(rare_doc, default=float)
         timing["rare"] = {**extra["timing"], "compute_cpu_s": c_rare, "solves": est.solves}
     if out is not None:
-        from .feedback import Writing
+        from ..feedback import Writing
 
         out = Path(out)
         writing = Writing(progress, 1 + len(worst_indices(ds, study.worst_metric, study.worst)) + int(report))

@@ -130,7 +130,7 @@ def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), device
                                   "grid": json.dumps([p for p, _ in axes]), "shape": json.dumps(list(src.shape)),
                                   "safety_distance": sd, "width": width})
     if out is not None:
-        from .feedback import Writing
+        from ..feedback import Writing
 
         out = Path(out)
         writing = Writing(progress, 1 + int(plot))

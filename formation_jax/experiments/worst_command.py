@@ -73,7 +73,7 @@ def worst(config, metric, budget, out=None, *, maximize=None, seed=None, sigmas=
     """Search the worst case (module docstring). maximize=None: the metric's worst direction
     (smallest for the distances, largest for the others, as `montecarlo --worst-metric`)."""
     from ..outputs import check_folder
-    from .feedback import Solving
+    from ..feedback import Solving
     from .runner import MonteCarloSource, engine_for, run_source
 
     cfg, study, space, base = prepare(config, metric, budget, seed=seed, sigmas=sigmas, overrides=overrides)
@@ -162,7 +162,7 @@ def write(result: WorstResult, out, study, base, config_name=None, progress=Fals
     from ..config import dump_toml
     from ..outputs import write_folder
     from ..pipeline import run, write_outputs
-    from .feedback import Writing
+    from ..feedback import Writing
     from .study_store import atomic_write_text
 
     res, metric = result.search, result.metric
