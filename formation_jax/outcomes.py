@@ -222,6 +222,7 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     w = after_fault_weight(design.faults if window_faults is None else window_faults, ts)
     peak = smooth_peak(sync_t, w)
     dmin = smooth_min_distance(dist_t)
+    dmin_after = smooth_min_distance(dist_t, w)
     ok = (sol.result == diffrax.RESULTS.successful) & all_finite(acc) & all_finite(sync_t)
     hard = jnp.asarray(_hard_limit(design)) & (jnp.max(limit_t) > 0)
     out = Outcomes(
@@ -232,6 +233,7 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
         terminal_path_error=path_T,
         peak_formation_error_smooth=peak,
         min_distance_smooth=dmin,
+        min_distance_after_fault_smooth=dmin_after,
         hard_limit_active=hard,
         success=ok,
         num_steps=sol.stats["num_steps"],

@@ -451,6 +451,12 @@ def test_after_fault_metrics_and_the_healthy_twin(tmp_path):
     # the whole run's closest approach is the start-up transient, before any fault
     assert np.all(ds["min_distance_time"].values < 30.0)
     assert np.all(ds["min_distance_after_fault"].values[f] > ds["min_distance"].values[f])
+    # its smooth counterpart has the same (hard) window: never below the hard minimum after the
+    # fault, within the power mean's bound min N^(1/p) (N <= 31 times x 3 pairs), so above the
+    # start-up's closest approach; without a fault it is the whole run's min_distance_smooth
+    hard, smooth = ds["min_distance_after_fault"].values, ds["min_distance_after_fault_smooth"].values
+    assert np.all(hard[f] <= smooth[f]) and np.all(smooth[f] <= hard[f] * 93 ** (1 / 50)), (hard[f], smooth[f])
+    np.testing.assert_allclose(smooth[healthy], ds["min_distance_smooth"].values[healthy], rtol=1e-12)
     # a blackout never makes the formation error smaller than the same scenario's healthy twin over
     # the same window; at 30-40 s the start-up transient still decays, so the hard peak after the
     # fault is its value at the fault's start in both (measured: 8.8974 against 8.8973), and the

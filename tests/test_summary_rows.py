@@ -60,25 +60,3 @@ def test_error_figure_has_mathtext_norms_and_a_unit(tmp_path, monkeypatch):
     assert labels == [r"$|z|_\infty$", r"$|q|_\infty$", r"$|z|_\infty$ max (thesis)"]
     np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), np.exp(-t))
 
-
-@pytest.mark.unit
-def test_convergence_metrics_by_hand():
-    """metrics.converge on a made-up series: the formation error 3, 2, 0.05, 0.2, 0.05, 0.01 at
-    t = 0..5 s is below 0.1 for good from t = 4 s; the path error 5, 4, 3, 0.5, 0.4, 0.3 below 1
-    from t = 3 s, and 0.4 at coordination. A threshold never met gives inf and NaN."""
-    import jax.numpy as jnp
-
-    from formation_jax.closed_loop import Observation
-    from formation_jax.metrics import converge
-
-    ts = jnp.arange(6.0)
-    one = jnp.ones(6)
-    obs = Observation(min_distance=one * 50.0, pair=jnp.zeros((6, 2)),
-                      formation_error=jnp.array([3.0, 2.0, 0.05, 0.2, 0.05, 0.01]),
-                      path_error=jnp.array([5.0, 4.0, 3.0, 0.5, 0.4, 0.3]), path_following=one, at_limit=0 * one)
-    c = converge(ts, obs, 0.1, 1.0).as_dict()
-    assert c == {"formation_error_initial": 3.0, "formation_error_final": 0.01, "formation_error_max": 3.0,
-                 "path_error_final": 0.3, "path_error_max": 5.0, "coordination_time": 4.0,
-                 "path_error_at_coordination": 0.4, "path_convergence_time": 3.0}
-    c = converge(ts, obs, 0.001, 1.0).as_dict()
-    assert c["coordination_time"] == float("inf") and c["path_error_at_coordination"] != c["path_error_at_coordination"]

@@ -125,7 +125,8 @@ def test_cmaes_converges_on_a_rotated_ellipsoid():
 
 
 def test_smooth_metric_and_popsize():
-    assert smooth_metric_for("min_distance_after_fault") == "min_distance_smooth"
+    assert smooth_metric_for("min_distance_after_fault") == "min_distance_after_fault_smooth"
+    assert smooth_metric_for("min_distance_after_fault_time") == "min_distance_after_fault_smooth"
     assert smooth_metric_for("min_distance") == "min_distance_smooth"
     assert smooth_metric_for("peak_formation_error_after_fault") == "peak_formation_error_smooth"
     assert smooth_metric_for("min_distance_vs_healthy") is None and smooth_metric_for("control_energy") is None

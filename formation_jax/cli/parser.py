@@ -179,8 +179,8 @@ def _study_parsers(sub):
              "(or largest) value of a metric: CMA-ES over the continuous entries (a normal one within --sigmas\n"
              "standard deviations), every combination of the choice entries, whole populations solved as one\n"
              "vmapped batch on the study engine, then gradient steps of the smooth metric where one exists\n"
-             "(min_distance_smooth, peak_formation_error_smooth). The budget counts solves (a gradient over k\n"
-             "scalars counts 1 + k). Writes the worst scenario's config (worst.toml) and run folder, the search\n"
+             "(min_distance_smooth, min_distance_after_fault_smooth, peak_formation_error_smooth). The budget\n"
+             "counts solves (a gradient over k scalars counts 1 + k). Writes the worst scenario's config (worst.toml) and run folder, the search\n"
              "table, a convergence plot and report.md, beside a plain Monte Carlo study of the same solves.")
     x.add_argument("config", help="a config file with a [montecarlo] section")
     x.add_argument("--metric", required=True,

@@ -23,7 +23,8 @@ The search, per combination of the categories (every choice entry enumerated):
    whose whole generation 0 has no value (e.g. `[]`, no failing vessel, for an after-fault
    metric) is dropped and its share goes to the others.
 3. refinement with gradients of the smooth metric where one exists (`SMOOTH`:
-   min_distance_smooth for min_distance*, peak_formation_error_smooth for
+   min_distance_after_fault_smooth for min_distance_after_fault*, min_distance_smooth for the
+   other min_distance*, peak_formation_error_smooth for
    peak_formation_error*): at the best point, the gradient in the box coordinates
    (forward mode through the solve, `EngineGradient`), then a line search along the
    projected steepest-descent direction at `popsize` step lengths 0.2 * 2^-j of the box
@@ -55,7 +56,9 @@ import numpy as np
 from ..config import ConfigError
 from ..metrics import table as metric_table
 
-SMOOTH = {"min_distance": "min_distance_smooth", "peak_formation_error": "peak_formation_error_smooth"}
+# checked in this order (the first prefix that matches)
+SMOOTH = {"min_distance_after_fault": "min_distance_after_fault_smooth", "min_distance": "min_distance_smooth",
+          "peak_formation_error": "peak_formation_error_smooth"}
 SIGMA0 = 0.25  # initial CMA-ES step size, as a fraction of the box
 STEP0 = 0.2  # the longest step of the gradient line search, as a fraction of the box
 

@@ -19,6 +19,9 @@ over the output times, the terminal errors are evaluated at t1:
                                  exceeds the max over the window and tends to it as p grows
     min_distance_smooth          the power mean with exponent -p of all pairwise distances over all
                                  output times: never below the true minimum, tends to it as p grows
+    min_distance_after_fault_smooth  the same power mean weighted by the window w(t) after the first
+                                 fault (the whole run without a fault): the smooth counterpart of
+                                 min_distance_after_fault, never below it for a hard fault's window
 
 The weighted squared errors of each design are its own `quadratic_errors(signals)`.
 """
@@ -38,6 +41,7 @@ NAMES = (
     "terminal_path_error",
     "peak_formation_error_smooth",
     "min_distance_smooth",
+    "min_distance_after_fault_smooth",
 )
 
 
@@ -52,6 +56,7 @@ class Outcomes(eqx.Module):
     terminal_path_error: jnp.ndarray
     peak_formation_error_smooth: jnp.ndarray
     min_distance_smooth: jnp.ndarray
+    min_distance_after_fault_smooth: jnp.ndarray
     hard_limit_active: jnp.ndarray
     success: jnp.ndarray
     num_steps: jnp.ndarray
@@ -78,8 +83,10 @@ def smooth_peak(sync_t, w):
     return jnp.sqrt(power_mean(sync_t + tiny, w, PEAK_POWER / 2.0))  # (mean w (|z|^2)^(p/2))^(1/p)
 
 
-def smooth_min_distance(dist_t):
-    """min_distance_smooth from the pairwise distances (T, n_pairs)."""
+def smooth_min_distance(dist_t, w=None):
+    """min_distance_smooth from the pairwise distances (T, n_pairs); with the window w (T,):
+    min_distance_after_fault_smooth (each time's distances weighted by w there)."""
     if not dist_t.shape[-1]:
         return jnp.asarray(jnp.inf)
-    return power_mean(dist_t.reshape(-1), jnp.ones(dist_t.size), -PEAK_POWER)
+    weights = jnp.ones_like(dist_t) if w is None else jnp.broadcast_to(w[:, None], dist_t.shape)
+    return power_mean(dist_t.reshape(-1), weights.reshape(-1), -PEAK_POWER)

@@ -20,7 +20,7 @@ from .smooth import NAMES
 # not compared with a healthy twin: where, when and which pair is no "how much worse"
 NOT_RELATIVE = ("fault_start", "min_distance_time", "min_distance_after_fault_time") + tuple(
     f"{p}_{k}" for p in PAIRS for k in (1, 2))
-SMALLER_IS_WORSE = ("min_distance", "min_distance_after_fault", "min_distance_smooth")
+SMALLER_IS_WORSE = ("min_distance", "min_distance_after_fault", "min_distance_smooth", "min_distance_after_fault_smooth")
 
 
 def columns(healthy: bool = False) -> list[str]:
@@ -73,7 +73,8 @@ def from_metrics(m: dict) -> dict:
 _UNITS = {
     "min_distance": "m", "min_distance_time": "s", "fault_start": "s", "min_distance_after_fault": "m",
     "min_distance_after_fault_time": "s", "peak_formation_error_after_fault": "", "peak_path_error_after_fault": "",
-    "recoordination_time": "s", "time_at_limit": "s", "coordination_time": "s", "path_convergence_time": "s", "control_energy": "N² s", "min_distance_smooth": "m",
+    "recoordination_time": "s", "time_at_limit": "s", "coordination_time": "s", "path_convergence_time": "s",
+    "control_energy": "N² s", "min_distance_smooth": "m", "min_distance_after_fault_smooth": "m",
 }
 
 
