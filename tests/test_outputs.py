@@ -19,19 +19,11 @@ from formation_jax.feedback import Feedback
 from formation_jax.cli.main import interrupted_message
 from formation_jax.config import ConfigError
 from formation_jax.outputs import MARKER, check_folder, marker_command, open_folder, write_folder
+from helpers import one_line_refusal
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
 SHORT = (CONFIGS / "design1_case1.toml").read_text().replace("t_final = 1000.0", "t_final = 50.0")  # as test_cli
-
-
-def one_line_refusal(capsys, code, *words):
-    err = capsys.readouterr().err
-    assert code == 2, err
-    assert err.count("\n") == 1 and "Traceback" not in err, err
-    for w in words:
-        assert w in err, err
-    return err
 
 
 def foreign_folder(path: Path) -> Path:

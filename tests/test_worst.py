@@ -15,6 +15,7 @@ from formation_jax.config import ConfigError, dump_toml, load_config
 from formation_jax.experiments.space import Space
 from formation_jax.experiments.study_spec import parse_study
 from formation_jax.experiments.worst import CMAES, default_popsize, search, smooth_metric_for
+from helpers import one_line_refusal
 
 ROOT = Path(__file__).resolve().parent.parent
 D1 = ROOT / "configs" / "design1_blackout.toml"
@@ -142,14 +143,6 @@ def test_nothing_continuous_is_refused(space):
 
 
 # ------------------------------------------------------------------ bad input on the CLI
-def one_line_refusal(capsys, code, *words):
-    err = capsys.readouterr().err
-    assert code == 2, err
-    assert err.count("\n") == 1 and "Traceback" not in err, err
-    for w in words:
-        assert w in err, err
-
-
 def _config_with_vary(tmp_path, vary):
     cfg, _ = load_config(D1)
     cfg["montecarlo"]["vary"] = vary
@@ -242,6 +235,9 @@ def test_worst_command_writes_a_runnable_worst_case(tmp_path):
         assert (out / f).is_file(), f
     s = json.loads((out / "search.json").read_text())
     assert s["solves"] <= 24 and s["plain"]["n"] == 24
+    rep = (out / "report.md").read_text()
+    assert "## What was searched" in rep and "- metric: `min_distance_after_fault`, its smallest value" in rep
+    assert "- output times: " in rep and "; safety distance " in rep and "- faults of the base config:" in rep
     m = json.loads((out / "run" / "metrics.json").read_text())
     assert m["min_distance_after_fault"] == pytest.approx(s["value"], rel=1e-6)
     assert main(["run", str(out / "worst.toml"), "--out", str(tmp_path / "again"), "--no-plots"]) == 0

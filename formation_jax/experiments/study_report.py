@@ -182,6 +182,20 @@ def _describe_item(it) -> str:
     return f"  - `{it.path}`: {desc}{mode}"
 
 
+def solver_line(sc, safety_distance=None) -> str:
+    """The report line of the output times and the solver (with the safety distance)."""
+    s = sc.settings
+    line = (f"- output times: {len(sc.ts)} from {sc.ts[0]:g} to {sc.ts[-1]:g} s, solver {s.solver}, "
+            f"rtol {s.rtol:g}, atol {s.atol:g}")
+    return line + (f"; safety distance {safety_distance:g} m" if safety_distance is not None else "")
+
+
+def fault_section(base, study) -> list[str]:
+    """The report lines of the base config's faults, each with its parameters."""
+    faults = _fault_lines(base.cfg, study)
+    return ["- faults of the base config:" if faults else "- faults: none in the base config"] + faults
+
+
 def studied_section(ds, study, base, config_name=None) -> list[str]:
     sc = base.scenario
     n = ds.sizes["scenario"]
@@ -190,10 +204,8 @@ def studied_section(ds, study, base, config_name=None) -> list[str]:
     L += [f"- base config: {src}, case {sc.case}, \"{sc.title}\"",
           f"- scenarios: n = {n}, seed {study.seed}, {study.width} scenarios per vmapped solve and device",
           f"- safety distance: {study.safety_distance:g} m (collision: two vessels closer than that at an output time)",
-          f"- output times: {len(sc.ts)} from {sc.ts[0]:g} to {sc.ts[-1]:g} s, solver {sc.settings.solver}, "
-          f"rtol {sc.settings.rtol:g}, atol {sc.settings.atol:g}"]
-    faults = _fault_lines(base.cfg, study)
-    L += ["- faults of the base config:" if faults else "- faults: none in the base config"] + faults
+          solver_line(sc)]
+    L += fault_section(base, study)
     L += ["- varied:"] + [_describe_item(it) for it in study.items]
     if study.compare_healthy:
         L.append("- each scenario was also solved without its faults (the healthy twin, over the scenario's fault "

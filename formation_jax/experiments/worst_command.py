@@ -291,7 +291,7 @@ def _fmt(v) -> str:
 
 
 def report_lines(result: WorstResult, study, base, config_name=None) -> list[str]:
-    from .study_report import _describe_item, _fault_lines
+    from .study_report import _describe_item, fault_section, solver_line
 
     res, sp, metric = result.search, result.space, result.metric
     sc = base.scenario
@@ -302,10 +302,8 @@ def report_lines(result: WorstResult, study, base, config_name=None) -> list[str
     L += [f"- base config: `{config_name}`" if config_name else "- base config: a config given as a dict",
           f"- metric: `{metric}`, its {direction} value (the hard metric, as in a Monte Carlo table)",
           f"- budget: {res.budget} solves, seed {study.seed}; {res.solves} used",
-          f"- output times: {len(sc.ts)} from {sc.ts[0]:g} to {sc.ts[-1]:g} s, solver {sc.settings.solver}, "
-          f"rtol {sc.settings.rtol:g}, atol {sc.settings.atol:g}; safety distance {study.safety_distance:g} m"]
-    faults = _fault_lines(base.cfg, study)
-    L += ["- faults of the base config:" if faults else "- faults: none in the base config"] + faults
+          solver_line(sc, study.safety_distance)]
+    L += fault_section(base, study)
     L += ["- the space (the [montecarlo] vary entries):"] + [_describe_item(it) for it in study.items]
     if any(c.dist == "normal" for c in sp.coords):
         L.append(f"- normal entries are searched within mean +- {sp.sigmas:g} std (`--sigmas`); a worst case beyond "
