@@ -33,11 +33,6 @@ def as_floats(x):
     return x.astype(float) if isinstance(x, np.ndarray) else jnp.asarray(x, dtype=float)
 
 
-def zeros_like(x):
-    """Zeros of x's shape, NumPy or JAX as x is."""
-    return np.zeros_like(x) if isinstance(x, np.ndarray) else jnp.zeros_like(x)
-
-
 def array_field(**kwargs):
     """An equinox field converted by `as_array` (kwargs: default, kw_only, ...)."""
     return eqx.field(converter=as_array, **kwargs)

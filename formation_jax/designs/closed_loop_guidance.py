@@ -57,7 +57,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import checks
-from ..fields import array_field, as_floats, zeros_like
+from ..fields import array_field
 from ..closed_loop import Control
 from ..faults import Faults, NoFaults
 from .. import linalg3
@@ -256,12 +256,13 @@ class ClosedLoopGuidance(Design):
 
     def initial_state(self, eta0, nu0, theta0, eta_v0=None, nu_v0=None, b_hat0=None):
         """Initial state; by default the virtual vessels start on the real ones and b_hat = 0 (Sec. 3.3.8)."""
-        eta0, nu0 = as_floats(eta0), as_floats(nu0)  # NumPy for a config's numbers, JAX for JAX arrays
+        eta0 = jnp.asarray(eta0, float)
+        nu0 = jnp.asarray(nu0, float)
         return {
             "eta": eta0,
             "nu": nu0,
-            "eta_v": as_floats(eta0 if eta_v0 is None else eta_v0).copy(),
-            "nu_v": as_floats(nu0 if nu_v0 is None else nu_v0).copy(),
-            "theta": as_floats(theta0),
-            "b_hat": zeros_like(eta0) if b_hat0 is None else as_floats(b_hat0),
+            "eta_v": eta0 if eta_v0 is None else jnp.asarray(eta_v0, float),
+            "nu_v": nu0 if nu_v0 is None else jnp.asarray(nu_v0, float),
+            "theta": jnp.asarray(theta0, float),
+            "b_hat": jnp.zeros_like(eta0) if b_hat0 is None else jnp.asarray(b_hat0, float),
         }

@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import checks, graph
-from ..fields import array_field, as_floats
+from ..fields import array_field
 from ..activation import Exponential, One, QuadraticPotential, QuarticPotential
 from ..closed_loop import Control
 from ..faults import Faults, NoFaults
@@ -386,5 +386,4 @@ class GroupAgreement(Design):
         return jnp.concatenate([self.formation.times, self.speed.U_d.times])
 
     def initial_state(self, eta0, nu0, theta0):
-        # NumPy for a config's numbers (a study builds thousands on the host), JAX for JAX arrays
-        return {"eta": as_floats(eta0), "nu": as_floats(nu0), "theta": as_floats(theta0)}
+        return {"eta": jnp.asarray(eta0, float), "nu": jnp.asarray(nu0, float), "theta": jnp.asarray(theta0, float)}

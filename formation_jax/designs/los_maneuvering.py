@@ -63,7 +63,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..fields import array_field, as_floats, zeros_like
+from ..fields import array_field
 from ..activation import Exponential, One
 from .. import checks
 from ..closed_loop import Control
@@ -389,14 +389,13 @@ class LosManeuvering(Design):
         return jnp.concatenate([self.formation.times, self.U_d.times])
 
     def initial_state(self, eta0, nu0, theta0, zeta0, omega_zeta0=None, psi_c0=None):
-        eta0 = as_floats(eta0)  # NumPy for a config's numbers, JAX for JAX arrays
         y = {
-            "eta": eta0,
-            "nu": as_floats(nu0),
-            "theta": as_floats(theta0),
-            "zeta": as_floats(zeta0),
-            "omega_zeta": zeros_like(eta0[0]) if omega_zeta0 is None else as_floats(omega_zeta0),
+            "eta": jnp.asarray(eta0, float),
+            "nu": jnp.asarray(nu0, float),
+            "theta": jnp.asarray(theta0, float),
+            "zeta": jnp.asarray(zeta0, float),
+            "omega_zeta": jnp.zeros(3) if omega_zeta0 is None else jnp.asarray(omega_zeta0, float),
         }
         if self.relative_heading:
-            y["psi_c"] = zeros_like(eta0) if psi_c0 is None else as_floats(psi_c0)
+            y["psi_c"] = jnp.zeros((self.r, 3)) if psi_c0 is None else jnp.asarray(psi_c0, float)
         return y
