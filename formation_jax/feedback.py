@@ -28,6 +28,7 @@ import threading
 import time
 from contextlib import contextmanager
 
+
 def on_terminal() -> bool:
     """Feedback is drawn on stderr: shown when stderr is a terminal."""
     return sys.stderr.isatty()

@@ -53,41 +53,41 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
         sig = signals(scenario.design, traj)
         obs = observations(scenario.design, traj)
     ds = to_dataset(scenario, traj, sig)
-    conv = convergence_metrics(scenario, traj.ts, obs)
+    safety, conv = observed_metrics(scenario, traj.ts, obs)
     m = scenario.module.metrics(scenario, ds, conv)
     m.update(conv)
-    m.update(safety_metrics(scenario, traj.ts, obs))
+    m.update(safety)
     m.update(outcome.as_dict())
     m["solver"] = solver_stats(traj, scenario.settings)
     ds.attrs["metrics"] = json.dumps(m)
     return RunResult(ds, m, traj)
 
 
-# metrics.summarize as one compiled call (persistently cached) rather than ~40 eager
-# operations, each traced and lowered again in every process
-_summarize_jit = eqx.filter_jit(summarize)
+def _observed(ts, obs, faults, safety_distance, coordination_threshold, path_threshold):
+    return (summarize(ts, obs, faults, safety_distance, coordination_threshold),
+            converge(ts, obs, coordination_threshold, path_threshold))
+
+
+# metrics.summarize and metrics.converge as one compiled call (persistently cached) rather
+# than ~50 eager operations, each traced and lowered again in every process
+_observed_jit = eqx.filter_jit(_observed)
+
+
+def observed_metrics(scenario, ts, obs) -> tuple[dict, dict]:
+    """(metrics.SafetySummary, metrics.Convergence) of a single run from its Observation
+    series, as dicts, by the same code a batch runs inside its solve, with the thresholds
+    of the config's [report]."""
+    opts = scenario.options
+    s, c = _observed_jit(jnp.asarray(ts, float), obs, scenario.design.faults,
+                         jnp.asarray(opts.get("safety_distance", 10.0), float),
+                         jnp.asarray(opts["coordination_threshold"], float),
+                         jnp.asarray(opts.get("path_threshold", 1.0), float))
+    return s.as_dict(), c.as_dict()
 
 
 def safety_metrics(scenario, ts, obs) -> dict:
-    """metrics.SafetySummary of a single run from its Observation series, by the same
-    code (metrics.summarize) a batch runs inside its solve."""
-    opts = scenario.options
-    s = _summarize_jit(jnp.asarray(ts, float), obs, scenario.design.faults,
-                       jnp.asarray(opts.get("safety_distance", 10.0), float),
-                       jnp.asarray(opts["coordination_threshold"], float))
-    return s.as_dict()
-
-
-_converge_jit = eqx.filter_jit(converge)
-
-
-def convergence_metrics(scenario, ts, obs) -> dict:
-    """metrics.Convergence of a single run from its Observation series, by the code a batch
-    runs inside its solve (metrics.converge), with the thresholds of the config's [report]."""
-    opts = scenario.options
-    c = _converge_jit(jnp.asarray(ts, float), obs, jnp.asarray(opts.get("coordination_threshold", 0.1), float),
-                      jnp.asarray(opts.get("path_threshold", 1.0), float))
-    return c.as_dict()
+    """metrics.SafetySummary of a single run (observed_metrics)."""
+    return observed_metrics(scenario, ts, obs)[0]
 
 
 def write_outputs(scenario, result: RunResult, outdir, plots: bool = True, command: str = "run",

@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .fields import as_floats
+
 
 def filter_step_response(x, order: int):
     """h_n(x) for x = omega (t - t_k); 0 for x <= 0."""
@@ -80,16 +82,16 @@ def _time_derivative(f):
     return df
 
 
-def _namespace(*trees):
-    """jax.numpy if any leaf is a JAX array (a tracer under jit or vmap), else NumPy: a config's
-    schedules are built on the host, as the modules' fields are (fields.py)."""
-    return jnp if any(isinstance(v, jax.Array) for v in jax.tree_util.tree_leaves(trees)) else np
+def _host(*arrays) -> bool:
+    """All NumPy (a config's numbers, built on the host as the modules' fields are, fields.py)
+    rather than JAX arrays or tracers."""
+    return all(isinstance(a, np.ndarray) for a in arrays)
 
 
 def constant(value) -> Schedule:
     """A signal that never changes."""
-    xp = _namespace(value)
-    value = xp.asarray(value, dtype=float)
+    value = as_floats(value)
+    xp = np if _host(value) else jnp
     return Schedule(
         initial=value,
         times=xp.zeros((0,)),
@@ -101,17 +103,18 @@ def constant(value) -> Schedule:
 
 def steps(initial, changes, order: int = 3) -> Schedule:
     """Build a Schedule from `initial` and a list of (time, new_value, bandwidth)."""
-    xp = _namespace(initial, changes)
-    initial = xp.asarray(initial, dtype=float)
+    initial = as_floats(initial)
     if not changes:
         return constant(initial)
     changes = sorted(changes, key=lambda c: c[0])
-    values = [initial] + [xp.asarray(v, dtype=float) for _, v, _ in changes]
+    values = [initial] + [as_floats(v) for _, v, _ in changes]
+    times, bandwidths = as_floats([c[0] for c in changes]), as_floats([c[2] for c in changes])
+    xp = np if _host(*values, times, bandwidths) else jnp
     deltas = xp.stack([values[k + 1] - values[k] for k in range(len(changes))])
     return Schedule(
         initial=initial,
-        times=xp.asarray([c[0] for c in changes], dtype=float),
+        times=times,
         deltas=deltas,
-        bandwidths=xp.asarray([c[2] for c in changes], dtype=float),
+        bandwidths=bandwidths,
         order=order,
     )

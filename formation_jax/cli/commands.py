@@ -10,9 +10,8 @@ import time
 from pathlib import Path
 
 from .exits import EXIT_FAILED, EXIT_OK
+from ..feedback import DESIGN_NAMES as DESIGN_TITLES
 from ..feedback import Feedback
-
-DESIGN_TITLES = {"design1": "Design 1", "design2": "Design 2", "design3": "Design 3"}
 
 
 def default_configs_dir() -> Path:

@@ -180,8 +180,9 @@ def _study_parsers(sub):
              "standard deviations), every combination of the choice entries, whole populations solved as one\n"
              "vmapped batch on the study engine, then gradient steps of the smooth metric where one exists\n"
              "(min_distance_smooth, min_distance_after_fault_smooth, peak_formation_error_smooth). The budget\n"
-             "counts solves (a gradient over k scalars counts 1 + k). Writes the worst scenario's config (worst.toml) and run folder, the search\n"
-             "table, a convergence plot and report.md, beside a plain Monte Carlo study of the same solves.")
+             "counts solves (a gradient over k scalars counts 1 + k). Writes the worst scenario's config\n"
+             "(worst.toml) and run folder, the search table, a convergence plot and report.md, beside a plain\n"
+             "Monte Carlo study of the same solves.")
     x.add_argument("config", help="a config file with a [montecarlo] section")
     x.add_argument("--metric", required=True,
                    help="a metric of the study table, e.g. min_distance_after_fault, min_distance, "

@@ -83,7 +83,7 @@ def unit(column: str) -> str:
     energies and terminal errors are weighted by L1, P, L). The formation and path errors
     |z|_inf, |q|_inf are the largest entry of a vector of metres and radians: "m or rad"."""
     base = column.removesuffix("_vs_healthy").removesuffix("_healthy")
-    if base in ("peak_formation_error_after_fault", "peak_path_error_after_fault") or base in CONVERGENCE[:5] + (
-            "path_error_at_coordination",):
+    if base in ("peak_formation_error_after_fault", "peak_path_error_after_fault") or base.startswith(
+            ("formation_error_", "path_error_")):
         return "m or rad"
     return _UNITS.get(base, "")
