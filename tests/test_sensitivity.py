@@ -1,5 +1,6 @@
 """Gain sensitivities by autodiff through the solve agree with central finite differences."""
 
+import tempfile
 from pathlib import Path
 
 import equinox as eqx
@@ -77,10 +78,22 @@ def _fd(pb, f, path):
     return (hi - lo) / (2 * h)
 
 
+def _config_with_disturbance(cfg: str) -> Path:
+    """The case's config, with the default disturbance b = 0 written out where the file has no
+    [disturbance] table (a path names an element only of an array the config holds)."""
+    path = CONFIGS / cfg
+    if "[disturbance]" in path.read_text():
+        return path
+    out = Path(tempfile.mkdtemp()) / cfg
+    out.write_text(f'extends = "{path}"\n\n[disturbance]\nb = [0.0, 0.0, 0.0]\n')
+    return out
+
+
 def _solve_case(name, t1):
     cfg, _, wrt, st = CASES[name]
-    res = {m: sensitivity(CONFIGS / cfg, "sync_energy", wrt, mode=m, t_final=t1, settings=st) for m in ("forward", "reverse")}
-    pb = problem(CONFIGS / cfg, "sync_energy", wrt, t_final=t1, settings=st)
+    path = _config_with_disturbance(cfg)
+    res = {m: sensitivity(path, "sync_energy", wrt, mode=m, t_final=t1, settings=st) for m in ("forward", "reverse")}
+    pb = problem(path, "sync_energy", wrt, t_final=t1, settings=st)
     f = metric_value(pb)
     fd = {p: _fd(pb, f, p) for p in wrt}
     return name, res, fd
