@@ -34,10 +34,14 @@ def main():
     for layout in sys.argv[3:] or ("lead",):
         if layout == "last":
             xs = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), y0s)
-            f = jax.jit(jax.vmap(lambda y: d.vector_field(t, y), in_axes=-1, out_axes=-1))
+            g = jax.jit(jax.vmap(d.vector_field, in_axes=(None, -1), out_axes=-1))
+            f = lambda y: g(t, y)  # noqa: E731 - t traced, as in a solve
+            f.lower = lambda y: g.lower(t, y)
         else:
             xs = y0s
-            f = jax.jit(jax.vmap(lambda y: d.vector_field(t, y)))
+            g = jax.jit(jax.vmap(d.vector_field, in_axes=(None, 0)))
+            f = lambda y: g(t, y)  # noqa: E731 - t traced, as in a solve
+            f.lower = lambda y: g.lower(t, y)
         comp = f.lower(xs).compile()
         ca = comp.cost_analysis()
         ca = ca[0] if isinstance(ca, list) else ca

@@ -43,4 +43,27 @@ else:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
         os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 
+# XLA's CPU code generator: the classic fusion emitters instead of the newer MLIR ones
+# (--xla_cpu_use_fusion_emitters=false). Measured on this package's solves (jaxlib 0.10.2,
+# benchmarks/RESULTS.md, "Compile time and the CPU fusion emitters"): compiling a Design 1
+# `run` 9.3 -> 5.1 s, and the batched Design 1 solve 1.5x faster per CPU-s. Added to
+# XLA_FLAGS unless that already sets the flag (set it to true there to keep XLA's default);
+# only for jaxlib >= 0.10, which knows the flag (XLA stops on a flag it does not know); and
+# only effective if the JAX backend has not started before formation_jax is imported.
+_EMITTERS = "--xla_cpu_use_fusion_emitters"
+
+
+def _jaxlib_at_least(major, minor):
+    from importlib import metadata
+
+    try:
+        parts = metadata.version("jaxlib").split(".")
+        return (int(parts[0]), int(parts[1])) >= (major, minor)
+    except Exception:  # noqa: BLE001 - unknown version: leave XLA's defaults alone
+        return False
+
+
+if _EMITTERS not in os.environ.get("XLA_FLAGS", "") and _jaxlib_at_least(0, 10):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_EMITTERS}=false".strip()
+
 __version__ = "0.1.0"

@@ -80,13 +80,16 @@ def plant_of(design) -> Plant:
 
 class _Concrete:
     """A concrete array as a static value of a jitted function: hashed and compared by
-    dtype, shape and bytes, so equal constants share one trace."""
+    dtype, shape and bytes, so equal constants share one trace. It keeps the array object
+    itself: inside the trace that object is still concrete (a NumPy array turned into a JAX
+    array there would be a tracer)."""
 
     __slots__ = ("value", "_key")
 
     def __init__(self, value):
-        self.value = np.asarray(value)
-        self._key = (self.value.dtype.str, self.value.shape, self.value.tobytes())
+        self.value = value
+        host = np.asarray(value)
+        self._key = (host.dtype.str, host.shape, host.tobytes())
 
     def __hash__(self):
         return hash(self._key)
@@ -111,7 +114,7 @@ def step(design, t, y):
 
 @eqx.filter_jit
 def _step_jit(traced, known, t, y):
-    known = jax.tree_util.tree_map(lambda x: jnp.asarray(x.value) if isinstance(x, _Concrete) else x, known,
+    known = jax.tree_util.tree_map(lambda x: x.value if isinstance(x, _Concrete) else x, known,
                                    is_leaf=lambda x: isinstance(x, _Concrete))
     return _step(eqx.combine(traced, known), t, y)
 

@@ -59,7 +59,9 @@ def test_numbers_are_inputs_not_compiled_in(runs):
 
 
 def test_solution_equals_the_jit_path():
-    """The exported solve + signals equal simulate.solve + simulate.signals."""
+    """The exported solve + signals equal simulate.solve + simulate.signals: on the same steps,
+    and to rounding (two compiled programs; XLA may fuse and contract their arithmetic
+    differently: measured 1.5e-15 relative)."""
     from formation_jax import aot
     from formation_jax.cases import scenario_from_text
     from formation_jax.simulate import observations, signals, simulate
@@ -69,11 +71,11 @@ def test_solution_equals_the_jit_path():
     solved = aot.solve_and_signals(sc.design, sc.y0, sc.ts, sc.settings)
     traj, sig = solved.trajectory, solved.signals
     ref = simulate(sc.design, sc.y0, sc.ts, sc.settings)
-    np.testing.assert_array_equal(np.asarray(traj.ys["eta"]), np.asarray(ref.ys["eta"]))
-    np.testing.assert_array_equal(np.asarray(sig["q"]), np.asarray(signals(sc.design, ref)["q"]))
+    np.testing.assert_allclose(np.asarray(traj.ys["eta"]), np.asarray(ref.ys["eta"]), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(sig["q"]), np.asarray(signals(sc.design, ref)["q"]), rtol=1e-12, atol=1e-12)
     assert int(traj.num_steps) == int(ref.num_steps)
     obs = observations(sc.design, ref)
-    np.testing.assert_array_equal(np.asarray(solved.observations.min_distance), np.asarray(obs.min_distance))
+    np.testing.assert_allclose(np.asarray(solved.observations.min_distance), np.asarray(obs.min_distance), rtol=1e-12)
 
 
 @pytest.mark.parametrize("first", ["equinox", "diffrax"])

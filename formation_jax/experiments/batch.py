@@ -215,8 +215,11 @@ class Constants:
         return [x if c is None else None for x, c in zip(leaves, self.leaves)]
 
     def merge(self, batched):
-        """One scenario's parameters from its batched part and the constants."""
-        leaves = [b if c is None else jnp.asarray(c) for b, c in zip(batched, self.leaves)]
+        """One scenario's parameters from its batched part and the constants. The constants
+        are made concrete JAX arrays even inside the block's trace (where jnp.asarray would
+        give a tracer), so the design sees their values (linalg3.entries skips their zeros)."""
+        with jax.ensure_compile_time_eval():
+            leaves = [b if c is None else jnp.asarray(c) for b, c in zip(batched, self.leaves)]
         return jax.tree_util.tree_unflatten(self.treedef, leaves)
 
     def mismatch(self, params) -> list[int]:
