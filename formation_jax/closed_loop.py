@@ -105,11 +105,16 @@ def _is_tracer(x):
 def step(design, t, y):
     """(Control, applied tau, full state derivative, at_limit (r,)) at (t, y).
 
-    Jitted (the module docstring): the design's traced leaves are arguments, its concrete
-    arrays static values (`_Concrete`), t and y always arguments."""
+    Jitted inside a trace (the module docstring): the design's traced leaves are arguments,
+    its concrete arrays static values (`_Concrete`), t and y always arguments. Called
+    eagerly (nothing traced), it runs op by op as any JAX code does: compiling the whole
+    loop for each new design would cost more than one evaluation."""
+    t = jnp.asarray(t, dtype=y["eta"].dtype)
+    if not any(_is_tracer(x) for x in jax.tree_util.tree_leaves((design, t, y))):
+        return _step(design, t, y)
     traced, known = eqx.partition(design, _is_tracer)
     known = jax.tree_util.tree_map(lambda x: _Concrete(x) if eqx.is_array(x) else x, known)
-    return _step_jit(traced, known, jnp.asarray(t, dtype=y["eta"].dtype), y)
+    return _step_jit(traced, known, t, y)
 
 
 @eqx.filter_jit

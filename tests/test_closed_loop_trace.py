@@ -1,0 +1,98 @@
+"""The closed loop is traced once per solve structure (closed_loop.step is jitted inside a
+trace), a design's concrete arrays stay concrete inside that trace (their structural zeros are
+skipped, linalg3.entries), and an eager call runs op by op with the same result."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from formation_jax import closed_loop, linalg3
+from formation_jax.cases import scenario_from_text
+from formation_jax.simulate import solve
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _scenario():
+    text = (ROOT / "configs" / "design1_case1.toml").read_text().replace("t_final = 1000.0", "t_final = 5.0")
+    return scenario_from_text(text)
+
+
+def _count_step_traces(monkeypatch):
+    calls = {"n": 0}
+    inner = closed_loop._step
+
+    def counted(design, t, y):
+        calls["n"] += 1
+        return inner(design, t, y)
+
+    monkeypatch.setattr(closed_loop, "_step", counted)
+    jax.clear_caches()  # a trace cached by an earlier test would hide the count
+    return calls
+
+
+def test_a_solve_traces_the_closed_loop_once(monkeypatch):
+    sc = _scenario()
+    calls = _count_step_traces(monkeypatch)
+    # lowering builds the whole solve: diffrax evaluates the vector field ~13 times while tracing
+    jax.jit(lambda d, y0: solve(d, y0, sc.ts, sc.settings)).lower(sc.design, sc.y0)
+    assert calls["n"] == 1
+
+
+def test_concrete_design_arrays_stay_known_inside_the_trace(monkeypatch):
+    sc = _scenario()
+    seen = {"known": 0, "unknown": 0}
+    known = linalg3.known
+
+    def probe(A):
+        out = known(A)
+        seen["known" if out is not None else "unknown"] += 1
+        return out
+
+    monkeypatch.setattr(linalg3, "known", probe)
+    jax.clear_caches()
+    # the design closed over (concrete), the state traced: every matrix the loop inspects is known
+    jax.jit(lambda y: sc.design.vector_field(jnp.asarray(1.0), y)).lower(sc.y0)
+    assert seen["known"] > 0 and seen["unknown"] == 0
+    # the design traced: none is
+    seen.update(known=0, unknown=0)
+    jax.clear_caches()
+    jax.jit(lambda d, y: d.vector_field(jnp.asarray(1.0), y)).lower(sc.design, sc.y0)
+    assert seen["unknown"] > 0 and seen["known"] == 0
+
+
+def test_eager_and_traced_evaluations_agree():
+    sc = _scenario()
+    t = jnp.asarray(2.0)
+    eager = sc.design.vector_field(t, sc.y0)
+    traced = jax.jit(lambda d, y: d.vector_field(t, y))(sc.design, sc.y0)
+    for k in eager:
+        np.testing.assert_allclose(np.asarray(traced[k]), np.asarray(eager[k]), rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.unit
+def test_a_studys_constants_are_known_inside_its_traced_block():
+    """batch.Constants.merge runs inside the vmapped, jitted block: the shared leaves must reach
+    the design as concrete arrays (jnp.asarray there would give a tracer), the varied ones traced."""
+    from formation_jax.experiments.batch import Constants
+
+    params = {"M": np.diag([1.0, 2.0, 3.0]), "v": np.ones(3)}
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    constants = Constants(treedef, [leaves[0], None])
+    seen = []
+
+    def lane(v):
+        p = constants.merge([None, v])
+        seen.append((linalg3.known(p["M"]), linalg3.known(p["v"])))
+        return p["M"] @ p["v"]
+
+    out = jax.jit(jax.vmap(lane))(jnp.ones((4, 3)))
+    (m, v), = seen
+    np.testing.assert_array_equal(m, np.diag([1.0, 2.0, 3.0]))
+    assert v is None
+    np.testing.assert_allclose(np.asarray(out), np.tile([1.0, 2.0, 3.0], (4, 1)))
