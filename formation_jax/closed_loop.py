@@ -105,14 +105,14 @@ def _is_tracer(x):
 def step(design, t, y):
     """(Control, applied tau, full state derivative, at_limit (r,)) at (t, y).
 
-    Jitted inside a trace (the module docstring): the design's traced leaves are arguments,
-    its concrete arrays static values (`_Concrete`), t and y always arguments. Called
-    eagerly (nothing traced), it runs op by op as any JAX code does: compiling the whole
-    loop for each new design would cost more than one evaluation."""
+    Jitted (the module docstring). Inside a trace the design's traced leaves are arguments
+    and its concrete arrays static values (`_Concrete`: their zeros are skipped); called
+    eagerly (nothing traced), every array of the design is an argument, so that eager calls
+    share one compilation per design structure whatever the values. t and y are always
+    arguments."""
     t = jnp.asarray(t, dtype=y["eta"].dtype)
-    if not any(_is_tracer(x) for x in jax.tree_util.tree_leaves((design, t, y))):
-        return _step(design, t, y)
-    traced, known = eqx.partition(design, _is_tracer)
+    tracing = any(_is_tracer(x) for x in jax.tree_util.tree_leaves((design, t, y)))
+    traced, known = eqx.partition(design, _is_tracer if tracing else eqx.is_array)
     known = jax.tree_util.tree_map(lambda x: _Concrete(x) if eqx.is_array(x) else x, known)
     return _step_jit(traced, known, t, y)
 

@@ -66,13 +66,23 @@ def test_concrete_design_arrays_stay_known_inside_the_trace(monkeypatch):
     assert seen["unknown"] > 0 and seen["known"] == 0
 
 
-def test_eager_and_traced_evaluations_agree():
+def test_eager_calls_share_one_compilation_and_equal_the_traced_ones(monkeypatch):
+    """Eager calls pass the design's arrays as arguments: two designs that differ only in
+    values (a gain) share one trace, and each result equals the jitted evaluation's."""
+    import equinox as eqx
+
     sc = _scenario()
+    calls = _count_step_traces(monkeypatch)
     t = jnp.asarray(2.0)
-    eager = sc.design.vector_field(t, sc.y0)
-    traced = jax.jit(lambda d, y: d.vector_field(t, y))(sc.design, sc.y0)
-    for k in eager:
-        np.testing.assert_allclose(np.asarray(traced[k]), np.asarray(eager[k]), rtol=1e-13, atol=1e-13)
+    other = eqx.tree_at(lambda d: d.potential.a, sc.design, 2.0 * sc.design.potential.a)
+    for design in (sc.design, other):
+        eager = design.vector_field(t, sc.y0)
+        traced = jax.jit(lambda d, y: d.vector_field(t, y))(design, sc.y0)
+        for k in eager:
+            np.testing.assert_allclose(np.asarray(traced[k]), np.asarray(eager[k]), rtol=1e-13, atol=1e-13)
+    assert calls["n"] == 1  # eager and jitted calls alike: the same arguments' shapes, one trace
+    a, b = sc.design.vector_field(t, sc.y0), other.vector_field(t, sc.y0)
+    assert any(not np.allclose(np.asarray(a[k]), np.asarray(b[k])) for k in a)  # the gain did act
 
 
 @pytest.mark.unit
