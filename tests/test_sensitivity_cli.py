@@ -176,8 +176,10 @@ def test_run_writes_the_outcome_metrics_from_the_same_solve():
     assert set(NAMES) <= set(m)
     plain = simulate(sc.design, sc.y0, sc.ts, sc.settings)
     assert int(plain.num_steps) == int(res.trajectory.num_steps)
+    # two compiled programs (the run's also carries the accumulators) on the same steps: equal to
+    # rounding, which the dynamics carry along (measured 2.7e-11 absolute over 50 s)
     for a, b in zip(jax.tree_util.tree_leaves(plain.ys), jax.tree_util.tree_leaves(res.trajectory.ys)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-9)
     ds, t = res.dataset, res.dataset.time.values
     z = ds.z.values.reshape(len(t), -1)
     zLz = np.einsum("ti,ij,tj->t", z, np.asarray(sc.design.L1), z)
