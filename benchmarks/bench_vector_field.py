@@ -32,25 +32,22 @@ def main():
     y0s = {k: jnp.asarray(v) for k, v in problem.starts(sc.y0, N).items()}
     t = jnp.asarray(10.0)
     for layout in sys.argv[3:] or ("lead",):
+        # t is an argument (traced), as in a solve
         if layout == "last":
             xs = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), y0s)
-            g = jax.jit(jax.vmap(d.vector_field, in_axes=(None, -1), out_axes=-1))
-            f = lambda y: g(t, y)  # noqa: E731 - t traced, as in a solve
-            f.lower = lambda y: g.lower(t, y)
+            f = jax.jit(jax.vmap(d.vector_field, in_axes=(None, -1), out_axes=-1))
         else:
             xs = y0s
-            g = jax.jit(jax.vmap(d.vector_field, in_axes=(None, 0)))
-            f = lambda y: g(t, y)  # noqa: E731 - t traced, as in a solve
-            f.lower = lambda y: g.lower(t, y)
-        comp = f.lower(xs).compile()
+            f = jax.jit(jax.vmap(d.vector_field, in_axes=(None, 0)))
+        comp = f.lower(t, xs).compile()
         ca = comp.cost_analysis()
         ca = ca[0] if isinstance(ca, list) else ca
         hlo = comp.as_text()
-        jax.block_until_ready(f(xs))
+        jax.block_until_ready(f(t, xs))
         ts = []
         for _ in range(20):
             c0 = time.process_time()
-            jax.block_until_ready(f(xs))
+            jax.block_until_ready(f(t, xs))
             ts.append(time.process_time() - c0)
         print(f"{design} {layout}: {1e6 * np.median(ts) / N:.3f} us/eval  flops {ca.get('flops', 0) / N:.0f}  "
               f"trans {ca.get('transcendentals', 0) / N:.0f}  hlo chars {len(hlo)}  fusions {hlo.count('kind=k')}  "

@@ -45,7 +45,7 @@ else:
 
 # XLA's CPU code generator: the classic fusion emitters instead of the newer MLIR ones
 # (--xla_cpu_use_fusion_emitters=false). Measured on this package's solves (jaxlib 0.10.2,
-# benchmarks/RESULTS.md, "Compile time and the CPU fusion emitters"): compiling a Design 1
+# benchmarks/RESULTS.md, "Tracing once, and XLA's CPU emitters"): compiling a Design 1
 # `run` 9.3 -> 5.1 s, and the batched Design 1 solve 1.5x faster per CPU-s. Added to
 # XLA_FLAGS unless that already sets the flag (set it to true there to keep XLA's default);
 # only for jaxlib >= 0.10, which knows the flag (XLA stops on a flag it does not know); and

@@ -1,6 +1,7 @@
-"""The closed loop is traced once per solve structure (closed_loop.step is jitted inside a
-trace), a design's concrete arrays stay concrete inside that trace (their structural zeros are
-skipped, linalg3.entries), and an eager call runs op by op with the same result."""
+"""The closed loop is traced once per solve structure (closed_loop.step is jitted), a design's
+concrete arrays stay concrete inside that trace (their structural zeros are skipped,
+linalg3.entries), a study's constants too, and eager calls share one compilation per design
+structure with the same result as the jitted ones."""
 
 from __future__ import annotations
 
