@@ -173,8 +173,51 @@ class RunSummary(eqx.Module):
     convergence: Convergence
 
 
+class FlatState(eqx.Module):
+    """A state pytree as one contiguous vector for an explicit solver (`integrate`).
+
+    diffrax applies every stage combination, error estimate and step selection leaf by
+    leaf; the closed loop's state is a dict of small (r, 3) arrays (and scalars), so each
+    of those operations was a dozen tiny loops. On one vector they are one loop each: a
+    batched Design 1 solve ran 1.14x faster and its compilation took 30 % less
+    (benchmarks/RESULTS.md, "One vector for the explicit solvers"). The arithmetic is the
+    same; only the summation order inside the error norm changes (rounding)."""
+
+    treedef: object = eqx.field(static=True)
+    shapes: tuple = eqx.field(static=True)
+    dtype: object = eqx.field(static=True)
+
+    @classmethod
+    def of(cls, tree):
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        leaves = [jnp.asarray(x) for x in leaves]
+        return cls(treedef, tuple(x.shape for x in leaves), jnp.result_type(*leaves))
+
+    def ravel(self, tree):
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        if treedef != self.treedef:
+            raise ValueError(f"the vector field returned a state of structure {treedef}, expected {self.treedef}")
+        return jnp.concatenate([jnp.ravel(jnp.asarray(x, self.dtype)) for x in leaves])
+
+    def unravel(self, x):
+        sizes = [int(np.prod(s)) for s in self.shapes]
+        parts = jnp.split(x, np.cumsum(sizes)[:-1]) if len(sizes) > 1 else [x]
+        return jax.tree_util.tree_unflatten(self.treedef, [p.reshape(s) for p, s in zip(parts, self.shapes)])
+
+    def saveat(self, saveat: diffrax.SaveAt) -> diffrax.SaveAt:
+        """`saveat` with every SubSaveAt's fn reading the structured state (what it saves
+        is then structured too)."""
+        def wrap(sub):
+            fn = sub.fn
+            return eqx.tree_at(lambda s: s.fn, sub, lambda t, x, args: fn(t, self.unravel(x), args))
+
+        subs = jax.tree_util.tree_map(wrap, saveat.subs, is_leaf=lambda s: isinstance(s, diffrax.SubSaveAt))
+        return eqx.tree_at(lambda s: s.subs, saveat, subs)
+
+
 def integrate(vector_field, y0, ts, settings: SolverSettings, jump_ts, saveat: diffrax.SaveAt, *, t0=None,
-              args=None, norm=None, wrap_solver=None, progress: bool = False, adjoint=None) -> diffrax.Solution:
+              args=None, norm=None, wrap_solver=None, progress: bool = False, adjoint=None,
+              flatten: bool = True) -> diffrax.Solution:
     """The one diffeqsolve of the package: `vector_field(t, y, args)` from y0 at t0
     (default ts[0]) to ts[-1] with the solver, step-size controller and limits of
     `settings`, steps clipped at `jump_ts`, saving what `saveat` asks. Never raises on a
@@ -182,12 +225,25 @@ def integrate(vector_field, y0, ts, settings: SolverSettings, jump_ts, saveat: d
     scaled error (default the RMS norm over the whole state; an augmented state leaves its
     accumulators out, outcomes.py; a shared-step batch takes the max over its scenarios,
     `solve_many`); `wrap_solver(solver)` adapts the solver to such a state
-    (outcomes.states_apart); `adjoint` default RecursiveCheckpointAdjoint (reverse mode)."""
+    (outcomes.states_apart); `adjoint` default RecursiveCheckpointAdjoint (reverse mode).
+
+    flatten (explicit solvers only): the solver steps the state as one vector (`FlatState`);
+    `vector_field`, `norm` and the SaveAt functions still see the structured state, and
+    what is saved (and `sol.ys`) is structured. `solve_many` keeps its scenario-last
+    leaves (flatten=False). Implicit and Rosenbrock solvers step the structured state (the
+    root finder and the LU address the closed loop's part of an augmented state by name)."""
     ts = jnp.asarray(ts, dtype=float)
     t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
     dt0 = settings.fixed_step if settings.fixed_step is not None else settings.dt0
     solver = settings.make_solver()
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
+    if flatten and wrap_solver is None and settings.solver in EXPLICIT_SOLVERS:
+        flat = FlatState.of(y0)
+        field, structured = vector_field, norm
+        vector_field = lambda t, x, a: flat.ravel(field(t, flat.unravel(x), a))  # noqa: E731
+        norm = None if structured is None else (lambda x: structured(flat.unravel(x)))
+        saveat = flat.saveat(saveat)
+        y0 = flat.ravel(y0)
     return diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         solver if wrap_solver is None else wrap_solver(solver),
@@ -377,7 +433,7 @@ def solve_many(design_of, params, y0s, ts, settings: SolverSettings = SolverSett
     jumps = jax.vmap(lambda p: design_of(p).jump_times, in_axes=-1, out_axes=-1)(P)
     jumps = jnp.sort(jnp.reshape(jumps, (-1,)))
     sol = integrate(lambda t, y, args: field(args, y, t), Y0, ts, settings, jumps, diffrax.SaveAt(subs=subs),
-                    t0=t0, args=P, norm=_batch_norm)
+                    t0=t0, args=P, norm=_batch_norm, flatten=False)
     final = _scenario_first(jax.tree_util.tree_map(lambda x: x[0], sol.ys[0]))
     k = 1
     ys = obs = None

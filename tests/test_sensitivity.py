@@ -24,7 +24,10 @@ def test_reverse_and_forward_mode_match_finite_differences():
     where = lambda des: (des.A, des.potential.a)  # noqa: E731
     J, (gA, ga) = eqx.filter_jit(lambda dd: cost_and_gradient(dd, y0, TS, SET, cost, where))(d)
     Jf, (gA_f, ga_f) = eqx.filter_jit(lambda dd: cost_and_gradient(dd, y0, TS, SET, cost, where, mode="forward"))(d)
-    assert float(J) == pytest.approx(float(Jf), rel=1e-12)
+    # the same solve, compiled into two programs: rounding may tip one step's accept decision
+    # (measured: 272 steps in the reverse-mode program, 274 in the forward one and the plain
+    # solve), which moves J by the tolerance's order (3.5e-10 relative at rtol 1e-10), no more
+    assert float(J) == pytest.approx(float(Jf), rel=1e-9)
 
     @eqx.filter_jit
     def Jof(a_k):
