@@ -145,6 +145,10 @@ def test_table_columns_and_values(reference):
     m = json.loads((worst[0] / "metrics.json").read_text())
     assert_row_equals_run(ds, i, m)
     assert load_nc(worst[0] / "trajectory.nc")["eta"].shape == (11, 3, 3)
+    # its own figures are not drawn by the study (montecarlo.worst_figures = false), but by `plot`
+    assert not list(worst[0].glob("*.png"))
+    assert main(["plot", str(worst[0]), "--only", "north_east"]) == 0
+    assert (worst[0] / "north_east.png").stat().st_size > 1000
     # healthy scenarios (the inert fault, vessels = []): no after-fault metrics, empty CSV cells
     healthy = ds["faults[1].vessels"].values == "[]"
     assert healthy.any() and (~healthy).any()
@@ -155,6 +159,7 @@ def test_table_columns_and_values(reference):
     np.testing.assert_array_equal(ds["fault_start"].values[~healthy], ds["faults[1].start"].values[~healthy])
     rep = (out / "report.md").read_text()
     assert "10 of 10 scenarios solved" in rep and "figures/histograms.png" in rep
+    assert f"`formation-jax plot STUDY/worst/{worst[0].name}`" in rep
     for f in ("histograms.png", "collision_rates.png", "scatter.png", "worst_north_east.png"):
         assert (out / "figures" / f).stat().st_size > 1000
 
@@ -166,6 +171,20 @@ def test_same_table_for_chunk_sizes_1_7_and_n(reference, tmp_path):
         assert_same_table(ds, ref)
         assert len(list((tmp_path / f"c{chunk}" / "chunks").glob("chunk-*.npz"))) == -(-N // chunk)
     assert_same_table(montecarlo(cfg, N, None, worst=0), ref)  # in memory
+
+
+def test_worst_figures_on_request(reference, tmp_path):
+    """montecarlo.worst_figures (--worst-figures): each worst run folder gets its own figures;
+    the table is the same."""
+    from formation_jax.cli.parser import build_parser
+
+    cfg, ref, _ = reference
+    ds = montecarlo(cfg, N, tmp_path / "f", chunk=N, worst=1, report=False, worst_figures=True)
+    assert_same_table(ds, ref)
+    (w,) = (tmp_path / "f" / "worst").iterdir()
+    assert "north_east.png" in {f.name for f in w.glob("*.png")}
+    args = build_parser().parse_args(["montecarlo", "c.toml", "--out", "o", "--worst-figures"])
+    assert args.worst_figures is True
 
 
 def test_scenario_depends_only_on_seed_and_index(reference):

@@ -223,7 +223,8 @@ def cmd_montecarlo(args):
     out = Path(args.out)
     ds = montecarlo(args.config, args.n, out, chunk=args.chunk, seed=args.seed, overrides=args.set,
                     progress=not args.quiet, worst=args.worst, worst_metric=args.worst_metric, report=not args.no_report,
-                    overwrite=args.overwrite, rare=args.rare, rare_n=args.rare_n)
+                    overwrite=args.overwrite, rare=args.rare, rare_n=args.rare_n,
+                    worst_figures=True if args.worst_figures else None)
     if ds is None:  # another process of a multi-process run: process 0 writes the outputs
         return EXIT_OK
     n, ok = ds.sizes["scenario"], int(ds["success"].values.sum())

@@ -146,6 +146,9 @@ def _study_parsers(sub):
     m.add_argument("--seed", type=int, help="override montecarlo.seed")
     m.add_argument("--worst", type=int, help="K: re-run and keep the K worst scenarios (default: montecarlo.worst)")
     m.add_argument("--worst-metric", help="the metric that ranks the worst scenarios (default: montecarlo.worst_metric)")
+    m.add_argument("--worst-figures", action="store_true",
+                   help="also draw each worst run's own figures (default: montecarlo.worst_figures, false; "
+                        "formation-jax plot DIR/worst/FOLDER draws them later)")
     m.add_argument("--rare", metavar="'METRIC < X'",
                    help="also estimate P(METRIC < X) (or >) by subset simulation, for probabilities too small to "
                         "sample (default: montecarlo.rare; docs/worst_case.md)")

@@ -29,7 +29,7 @@ from .runner import MonteCarloSource, check_study, engine_for, run_source, to_da
 from .study_spec import Study, parse_study
 from .study_store import StudyDir, atomic_write_bytes, atomic_write_text
 
-REPORT_ONLY = ("n", "chunk", "worst", "worst_metric", "fault_time", "rare", "rare_n")  # rare: its own folder
+REPORT_ONLY = ("n", "chunk", "worst", "worst_metric", "worst_figures", "fault_time", "rare", "rare_n")  # rare: its own folder
 
 
 
@@ -68,7 +68,8 @@ def worst_indices(ds, metric: str, k: int) -> list[int]:
     return [int(i) for i in idx[order][:k]]
 
 
-def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric=None, rare=None, rare_n=None):
+def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric=None, rare=None, rare_n=None,
+            worst_figures=None):
     """Load, validate the study and build the probe scenarios: every check before any solve."""
     cfg, text = load(config, overrides)
     study = parse_study(cfg, n=n, seed=seed, rare=rare, rare_n=rare_n)
@@ -87,6 +88,8 @@ def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric
         study = replace(study, worst=int(worst))
     if worst_metric is not None:
         study = replace(study, worst_metric=worst_metric)
+    if worst_figures is not None:
+        study = replace(study, worst_figures=bool(worst_figures))
     base = check_study(cfg, study, text)
     names = metric_table.columns(study.compare_healthy)
     if study.worst_metric not in names:
@@ -95,7 +98,8 @@ def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric
 
 
 def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(), devices=None, progress=False,
-               worst=None, worst_metric=None, report=True, processes=None, overwrite=False, rare=None, rare_n=None):
+               worst=None, worst_metric=None, report=True, processes=None, overwrite=False, rare=None, rare_n=None,
+               worst_figures=None):
     """Run the study of `config` (a path or a dict with a [montecarlo] section) over n
     scenarios; returns the table as an xarray Dataset (None on processes other than 0).
 
@@ -111,7 +115,7 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
     # jax.distributed must start before anything touches the XLA backend (building a scenario does)
     procs = processes or (init_from_env() if out is not None else Processes())
     cfg, study, base = prepare(config, n, seed=seed, overrides=overrides, worst=worst, worst_metric=worst_metric,
-                               rare=rare, rare_n=rare_n)
+                               rare=rare, rare_n=rare_n, worst_figures=worst_figures)
     if study.rare is not None and procs.count > 1:
         raise ConfigError(f"--rare runs in one process (its chain steps depend on each other), not {procs.count}; "
                           "run it without FORMATION_JAX_NUM_PROCESSES (several local devices are used)")
@@ -190,7 +194,9 @@ def write_table(ds, stem: Path) -> tuple[Path, Path]:
 
 
 def rerun_worst(source, ds, study: Study, folder: Path, on_run=None) -> list[tuple[int, int, Path]]:
-    """Re-run the K worst scenarios singly (pipeline.run) into run folders; returns
+    """Re-run the K worst scenarios singly (pipeline.run) into run folders, with their own
+    figures only when `study.worst_figures` (drawing them cost ~1.2 CPU-s per run, more than
+    the solve of 100 scenarios; `formation-jax plot FOLDER` draws them later); returns
     [(rank, scenario, folder)]. Folders this study wrote already (by an earlier,
     interrupted run of it; their marker says montecarlo) are kept; anything else in
     their place is refused by the output rule (formation_jax.outputs). on_run(text) after each."""
@@ -206,7 +212,7 @@ def rerun_worst(source, ds, study: Study, folder: Path, on_run=None) -> list[tup
             conf, _ = source.config_for(i)
             text = f"# scenario {i} of a Monte Carlo study (seed {study.seed}), rank {rank} by {study.worst_metric}\n" + dumps(conf)
             sc = build_scenario(conf, text)
-            write_outputs(sc, run(sc, check=False), d, plots=True, command="montecarlo")
+            write_outputs(sc, run(sc, check=False), d, plots=study.worst_figures, command="montecarlo")
         out.append((rank, i, d))
         if on_run is not None:
             on_run(f"worst/{d.name}")

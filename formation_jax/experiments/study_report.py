@@ -421,6 +421,11 @@ def write_report(ds, study, base, out, worst_dirs, config_name=None, rare=None) 
             ax.set_title(f"rank {rank}: scenario {i}, {metric} = {float(v[i]):.3g}", fontsize=9)
         P.save(fig, figs / "worst_north_east.png")
         L += ["", "![north-east plots of the worst scenarios](figures/worst_north_east.png)"]
+        if not study.worst_figures:
+            first = worst_dirs[0][2].relative_to(out)
+            L += ["", f"Each run folder holds the run's trajectory, metrics and config; `formation-jax plot "
+                      f"STUDY/{first}` draws its own figures (STUDY: this report's folder), or the study does with "
+                      f"`--worst-figures`."]
     elif state != "empty":
         L.append("None kept (`worst = 0`).")
     L += ["", "The table of every scenario is in `scenarios.csv` / `scenarios.nc` (an empty cell: no value, e.g. an "

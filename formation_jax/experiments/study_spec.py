@@ -6,6 +6,8 @@
     safety_distance = 20.0      # m; collision = min distance between two vessels below it
     worst = 5                   # K: keep the full trajectories of the K worst scenarios
     worst_metric = "min_distance"
+    worst_figures = false       # also draw each worst run's own figures (formation-jax plot
+                                # draws them later; the report shows all K in one figure)
     chunk = 64                  # scenarios per chunk file (resume granularity)
     width = 16                  # scenarios per device in one vmapped solve
     fault_time = "faults[1].start"   # the parameter binned in the report (default: the first *.start)
@@ -126,6 +128,7 @@ class Study:
     width: int = 16
     fault_time: str | None = None
     compare_healthy: bool = False
+    worst_figures: bool = False
     extra: dict = field(default_factory=dict)
     rare: Rare | None = None
     rare_n: int | None = None  # samples per subset level (default n)
@@ -257,9 +260,11 @@ def parse_study(cfg: dict, n: int | None = None, seed: int | None = None, requir
     if ft is None:
         ft = next((it.path for it in items if it.path.startswith("faults") and it.path.endswith("start") and it.dist != "choice"), None)
     healthy = sec.boolean("compare_healthy", False)
+    worst_figures = sec.boolean("worst_figures", False)
     rare_spec, rare_size = _parse_rare_entries(sec, healthy, rare, rare_n)
     sec.finish()
-    return Study(seed_v, n, tuple(items), sd, worst, wm, chunk, width, ft, healthy, rare=rare_spec, rare_n=rare_size)
+    return Study(seed_v, n, tuple(items), sd, worst, wm, chunk, width, ft, healthy, worst_figures=worst_figures,
+                 rare=rare_spec, rare_n=rare_size)
 
 
 def _parse_rare_entries(sec: Section, healthy: bool, rare, rare_n):
