@@ -21,6 +21,8 @@ and lineax and a hash of formation_jax's own source files, so an artifact is
 never used by other code than the one that made it. Exporting needs a solve
 without host callbacks: formation_jax sets EQX_ON_ERROR=nan (see __init__),
 and a run with a progress bar (a callback) takes the ordinary jit path.
+A study's single-device block (experiments/batch.py, `_block_exported`) is exported
+the same way, keyed also by the constants it compiles in.
 The folder is `$FORMATION_JAX_CACHE/exported` (default
 ~/.cache/formation_jax/jax/exported); delete it to start afresh.
 """
@@ -69,9 +71,10 @@ def _code_identity() -> str:
     return h.hexdigest()
 
 
-def _key(name: str, treedef, leaves, settings: SolverSettings) -> str:
+def _key(name: str, treedef, leaves, settings: SolverSettings, extra: str = "") -> str:
     h = hashlib.sha256(_code_identity().encode())
     h.update(name.encode())
+    h.update(extra.encode())
     h.update(str(treedef).encode())
     for x in leaves:
         h.update(f"{x.shape}{x.dtype};".encode())
@@ -115,12 +118,16 @@ def _write_atomic(path: Path, data: bytes):
     os.replace(tmp, path)
 
 
-def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = None):
-    """The jax.export.Exported of `fn(design, y0, ts, settings)` (which must return
-    dicts, tuples and arrays only) for this structure: from the cache folder if
-    present, else traced, exported and written there. Returns (exported, from_cache)."""
+def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = None, key: str = ""):
+    """The jax.export.Exported of `fn(*args, settings)` (which must return dicts, tuples
+    and arrays only), args = eqx.combine(unflatten(treedef, leaves), static) -- for `run`,
+    (design, y0, ts) -- for this structure: from the cache folder if present, else traced,
+    exported and written there. `key`: whatever else `fn` compiles in (a study block's
+    shared constants, by digest; `experiments.batch`). Returns (exported, from_cache)."""
+    if jax.tree_util.tree_leaves(static):
+        raise ValueError("exported: the static part must be structure only (every leaf an array)")
     folder = (folder or cache_root()) / "exported"
-    key = _key(name, treedef, leaves, settings)
+    key = _key(name, treedef, leaves, settings, key)
     path = folder / f"{name}-{key}.bin"
     if path in _LOADED:
         return _LOADED[path], True
@@ -132,8 +139,7 @@ def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = 
             path.unlink(missing_ok=True)
 
     def flat(*xs):
-        d, y, t = eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static)
-        return fn(d, y, t, settings)
+        return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static), settings)
 
     specs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
     exp = jax.export.export(jax.jit(flat))(*specs)

@@ -187,6 +187,29 @@ def test_worst_figures_on_request(reference, tmp_path):
     assert args.worst_figures is True
 
 
+def test_study_block_is_exported_once_per_structure_and_constants(reference, tmp_path, monkeypatch):
+    """A study's block is a jax.export artifact in the cache folder (batch._block_exported): a
+    later process loads it instead of tracing, and gets the same table bit for bit; a study
+    whose shared constants differ (a gain no scenario varies) gets its own artifact."""
+    from formation_jax import aot
+
+    cfg, ref, _ = reference
+    monkeypatch.setenv("FORMATION_JAX_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(aot, "_LOADED", {})  # as a fresh process: nothing loaded yet
+    artifacts = lambda: sorted((tmp_path / "cache" / "exported").glob("study-block-*.bin"))  # noqa: E731
+    ds = montecarlo(cfg, N, None, worst=0)
+    assert len(artifacts()) == 1
+    assert_same_table(ds, ref)
+    monkeypatch.setattr(aot, "_LOADED", {})
+    assert_same_table(montecarlo(cfg, N, None, worst=0), ref)  # loaded from the file
+    assert len(artifacts()) == 1
+    other = study_config()
+    other["gains"]["K_d"] = [7.0e4, 7.0e4, 1.3e7]
+    ds2 = montecarlo(other, N, None, worst=0)
+    assert len(artifacts()) == 2
+    assert not np.array_equal(ds2["control_energy"].values, ref["control_energy"].values)
+
+
 def test_scenario_depends_only_on_seed_and_index(reference):
     """Scenario i's draws and results do not depend on its neighbours or its lane."""
     from formation_jax.experiments.runner import MonteCarloSource, check_study, compute, concat_tables, engine_for

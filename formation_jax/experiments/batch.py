@@ -271,6 +271,27 @@ def _block(base, params, y0s, ts, settings, vary, summary, safety, mesh, constan
     )
 
 
+def _block_exported(base, params, y0s, ts, settings, summary, safety, constants=None):
+    """A study's single-device block (`_block` with vary = combine) as a jax.export artifact
+    kept in the cache folder (aot.exported), so a later process deserializes it instead of
+    tracing the closed loop through diffrax again: that trace cost ~3.5 CPU-s per process
+    for a Design 1 study (benchmarks/RESULTS.md, "A study's block, exported"). Every process
+    calls the exported program, the first one too, so a resumed study's table is the
+    uninterrupted one's bit for bit. The key holds what the program compiles in: the
+    summary's settings (StudySummary: static fields only) and the shared constants' digest."""
+    from ..aot import exported
+
+    def fn(b, p, y, t, s, settings):
+        return _lanes(b, p, y, t, settings, combine, summary, s, constants)
+
+    dyn, static = eqx.partition((base, params, y0s, ts, safety), eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dyn)
+    leaves = [jnp.asarray(x) for x in leaves]
+    key = repr(summary) + ("" if constants is None else constants._digest)
+    exp, _ = exported("study-block", fn, static, leaves, treedef, settings, key=key)
+    return exp.call(*leaves)
+
+
 def _pad(tree, n_to):
     def pad(x):
         x = np.asarray(x)
@@ -332,7 +353,10 @@ class Engine:
             p, y = jax.device_put((p, y), self.sharding)
         else:
             p, y = jax.device_put((p, y), self.devices[0])
-        out = _block(base, p, y, self.ts, self.settings, vary, self.summary, self.safety, self.mesh, c)
+        if self.mesh is None and vary is combine and isinstance(self.summary, StudySummary):
+            out = _block_exported(base, p, y, self.ts, self.settings, self.summary, self.safety, c)
+        else:
+            out = _block(base, p, y, self.ts, self.settings, vary, self.summary, self.safety, self.mesh, c)
         return jax.tree_util.tree_map(lambda x: np.asarray(x)[:k], out)
 
 
