@@ -274,11 +274,12 @@ def _block(base, params, y0s, ts, settings, vary, summary, safety, mesh, constan
 def _block_exported(base, params, y0s, ts, settings, summary, safety, constants=None):
     """A study's single-device block (`_block` with vary = combine) as a jax.export artifact
     kept in the cache folder (aot.exported), so a later process deserializes it instead of
-    tracing the closed loop through diffrax again: that trace cost ~3.5 CPU-s per process
-    for a Design 1 study (benchmarks/RESULTS.md, "A study's block, exported"). Every process
-    calls the exported program, the first one too, so a resumed study's table is the
-    uninterrupted one's bit for bit. The key holds what the program compiles in: the
-    summary's settings (StudySummary: static fields only) and the shared constants' digest."""
+    tracing the closed loop through diffrax again: that trace cost ~2.8 CPU-s per process
+    for a Design 1 study (benchmarks/RESULTS.md, "One vector for the explicit solvers, study
+    width, exported study blocks"). Every process calls the exported program, the first one
+    too, so a resumed study's table is the uninterrupted one's bit for bit. The key holds
+    what the program compiles in: the summary's settings (StudySummary: static fields only)
+    and the shared constants' digest."""
     from ..aot import exported
 
     def fn(b, p, y, t, s, settings):
