@@ -203,6 +203,11 @@ class Constants:
             h.update(b"-" if x is None else f"{x.dtype}{x.shape}".encode() + np.ascontiguousarray(x).tobytes())
         self._digest = h.hexdigest()
 
+    @property
+    def digest(self) -> str:
+        """sha256 of the structure and every constant's bytes: stable across processes."""
+        return self._digest
+
     def __hash__(self):
         return hash(self._digest)
 
@@ -288,7 +293,7 @@ def _block_exported(base, params, y0s, ts, settings, summary, safety, constants=
     dyn, static = eqx.partition((base, params, y0s, ts, safety), eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dyn)
     leaves = [jnp.asarray(x) for x in leaves]
-    key = repr(summary) + ("" if constants is None else constants._digest)
+    key = repr(summary) + ("" if constants is None else constants.digest)
     exp, _ = exported("study-block", fn, static, leaves, treedef, settings, key=key)
     return exp.call(*leaves)
 
@@ -354,7 +359,10 @@ class Engine:
             p, y = jax.device_put((p, y), self.sharding)
         else:
             p, y = jax.device_put((p, y), self.devices[0])
-        if self.mesh is None and vary is combine and isinstance(self.summary, StudySummary):
+        # exported: a study's own block only (a closure or a callable summary cannot be keyed
+        # across processes), and a skeleton without non-array leaves (those would be compiled in)
+        if (self.mesh is None and vary is combine and isinstance(self.summary, StudySummary)
+                and not jax.tree_util.tree_leaves(base)):
             out = _block_exported(base, p, y, self.ts, self.settings, self.summary, self.safety, c)
         else:
             out = _block(base, p, y, self.ts, self.settings, vary, self.summary, self.safety, self.mesh, c)
