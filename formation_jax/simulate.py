@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+from jax.flatten_util import ravel_pytree
 
 # Vern6 / Vern7: Verner's efficient pairs (formation_jax/solvers/verner.py).
 EXPLICIT_SOLVERS = ("Tsit5", "Dopri5", "Dopri8", "Vern6", "Vern7", "Heun", "Bosh3")
@@ -173,36 +174,26 @@ class RunSummary(eqx.Module):
     convergence: Convergence
 
 
-class FlatState(eqx.Module):
-    """A state pytree as one contiguous vector for an explicit solver (`integrate`).
+class FlatState:
+    """A state pytree as one contiguous vector for an explicit solver (`integrate`), by
+    `jax.flatten_util.ravel_pytree` (as the Rosenbrock step flattens its state).
 
     diffrax applies every stage combination, error estimate and step selection leaf by
     leaf; the closed loop's state is a dict of small (r, 3) arrays (and scalars), so each
     of those operations was a dozen tiny loops. On one vector they are one loop each: a
-    batched Design 1 solve ran 1.14x faster and its compilation took 30 % less
+    batched Design 1 solve ran 1.14x faster and compiled in about a quarter less time
     (benchmarks/RESULTS.md, "One vector for the explicit solvers"). The arithmetic is the
     same; only the summation order inside the error norm changes (rounding)."""
 
-    treedef: object = eqx.field(static=True)
-    shapes: tuple = eqx.field(static=True)
-    dtype: object = eqx.field(static=True)
-
-    @classmethod
-    def of(cls, tree):
-        leaves, treedef = jax.tree_util.tree_flatten(tree)
-        leaves = [jnp.asarray(x) for x in leaves]
-        return cls(treedef, tuple(x.shape for x in leaves), jnp.result_type(*leaves))
+    def __init__(self, tree):
+        self.treedef = jax.tree_util.tree_structure(tree)
+        _, self.unravel = ravel_pytree(tree)
 
     def ravel(self, tree):
-        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        treedef = jax.tree_util.tree_structure(tree)
         if treedef != self.treedef:
             raise ValueError(f"the vector field returned a state of structure {treedef}, expected {self.treedef}")
-        return jnp.concatenate([jnp.ravel(jnp.asarray(x, self.dtype)) for x in leaves])
-
-    def unravel(self, x):
-        sizes = [int(np.prod(s)) for s in self.shapes]
-        parts = jnp.split(x, np.cumsum(sizes)[:-1]) if len(sizes) > 1 else [x]
-        return jax.tree_util.tree_unflatten(self.treedef, [p.reshape(s) for p, s in zip(parts, self.shapes)])
+        return ravel_pytree(tree)[0]
 
     def saveat(self, saveat: diffrax.SaveAt) -> diffrax.SaveAt:
         """`saveat` with every SubSaveAt's fn reading the structured state (what it saves
@@ -238,7 +229,7 @@ def integrate(vector_field, y0, ts, settings: SolverSettings, jump_ts, saveat: d
     solver = settings.make_solver()
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
     if flatten and wrap_solver is None and settings.solver in EXPLICIT_SOLVERS:
-        flat = FlatState.of(y0)
+        flat = FlatState(y0)
         field, structured = vector_field, norm
         vector_field = lambda t, x, a: flat.ravel(field(t, flat.unravel(x), a))  # noqa: E731
         norm = None if structured is None else (lambda x: structured(flat.unravel(x)))

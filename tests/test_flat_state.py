@@ -22,7 +22,7 @@ def test_ravel_and_unravel_are_exact_inverses():
     rng = np.random.default_rng(0)
     tree = {"eta": jnp.asarray(rng.normal(size=(3, 3))), "theta": jnp.asarray(0.25),
             "acc": jnp.asarray(rng.normal(size=(2,))), "x": {"nu": jnp.asarray(rng.normal(size=(3, 3)))}}
-    flat = FlatState.of(tree)
+    flat = FlatState(tree)
     v = flat.ravel(tree)
     assert v.shape == (9 + 1 + 2 + 9,)
     back = flat.unravel(v)
@@ -34,7 +34,7 @@ def test_ravel_and_unravel_are_exact_inverses():
 
 @pytest.mark.unit
 def test_a_derivative_of_another_structure_is_refused():
-    flat = FlatState.of({"eta": jnp.zeros((2, 3)), "theta": jnp.zeros(())})
+    flat = FlatState({"eta": jnp.zeros((2, 3)), "theta": jnp.zeros(())})
     with pytest.raises(ValueError, match="the vector field returned a state of structure"):
         flat.ravel({"eta": jnp.zeros((2, 3))})
 
