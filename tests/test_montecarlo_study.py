@@ -402,6 +402,7 @@ BAD = [
     ("vary[1].path", "initial.eta[6]", None, "initial.eta[6] does not exist; initial.eta has 3 entries (indices 1 to 3)"),
     ("vary[4].low", 0.0, None, "dist = 'loguniform' needs low > 0"),
     ("worst_metric", "speed", None, "montecarlo.worst_metric = 'speed' is not a metric"),
+    ("worst_figures", "yes", None, "montecarlo.worst_figures = 'yes' is not true or false"),
     ("vary[3].path", "simulation.t_final", None, "the output times (simulation.t_start, t_final, dt_save) differ"),
 ]
 
