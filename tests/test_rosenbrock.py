@@ -4,6 +4,8 @@ gradients against central differences, and the config edge."""
 
 from __future__ import annotations
 
+import json
+import sys
 from pathlib import Path
 
 import diffrax
@@ -271,25 +273,28 @@ def test_design3_reverse_mode_gradients_through_rodas5p_match_forward_mode_and_d
     assert res["forward"].value == pytest.approx(res["reverse"].value, rel=1e-10)
 
 
-# The Kvaerno5 reference of the issue: the same config, Kvaerno5 + Newton at rtol = atol = 1e-10.
-KVAERNO5_1E10 = ("simulation.solver=Kvaerno5", 'simulation.root_finder="Newton"', "simulation.rtol=1e-10",
-                 "simulation.atol=1e-10", "simulation.newton_rtol=1e-6", "simulation.newton_atol=1e-6",
-                 "simulation.max_steps=1000000")
+# The Kvaerno5 reference: the same config through `pipeline.run` with Kvaerno5 + Newton at
+# rtol = atol = 1e-10 (19984 steps, 314 rejected; 87 s on one core), stored by
+# benchmarks/make_design3_kvaerno5_reference.py and recomputed by the heavy test below.
+KVAERNO5_NPZ = ROOT / "benchmarks" / "design3_case1_kvaerno5_1e10.npz"
+KVAERNO5_JSON = ROOT / "benchmarks" / "design3_case1_kvaerno5_1e10.json"
+
+
+def _kvaerno5_reference():
+    return dict(np.load(KVAERNO5_NPZ)), json.loads(KVAERNO5_JSON.read_text())
 
 
 @pytest.fixture(scope="module")
-def design3_config_and_kvaerno():
-    """D3-1 through `pipeline.run` twice: as configured (Rodas5P, rtol = atol = 1e-5, every 1 s)
-    and with the Kvaerno5 reference settings (KVAERNO5_1E10: 20058 steps, 319 rejected).
+def design3_config_run():
+    """D3-1 through `pipeline.run` as configured (Rodas5P, rtol = atol = 1e-5, every 1 s).
     D3-2 is checked against scipy's Radau at 1e-10 instead (test_design3_cases_agree_with_the_radau_reference,
-    test_design3_config_agrees_with_the_radau_reference): Kvaerno5 at 1e-10 over its 1200 s is too slow for a
-    test (D3-2 takes ~5x D3-1's steps: Rodas5P 3200 against 665 at 1e-5; stopped unfinished here)."""
+    test_design3_config_agrees_with_the_radau_reference): Kvaerno5 at 1e-10 over its 1200 s is too slow
+    even for the reference script (D3-2 takes ~5x D3-1's steps: Rodas5P 3200 against 665 at 1e-5)."""
     from formation_jax.cases import load_scenario
     from formation_jax.pipeline import run
 
-    cfg = ROOT / "configs" / "design3_case1.toml"
-    ours, ref = load_scenario(cfg), load_scenario(cfg, KVAERNO5_1E10)
-    return 1, (ours, run(ours)), (ref, run(ref))
+    sc = load_scenario(ROOT / "configs" / "design3_case1.toml")
+    return sc, run(sc)
 
 
 def _assert_within_tolerance(ys, ref, rtol):
@@ -337,7 +342,7 @@ ROWS_TOL = {"z1_inf_end_max": 2e-3, "zeta3_tilde_end_max": 2e-5, "cross_track_en
 
 
 @pytest.mark.slow
-def test_design3_config_agrees_with_kvaerno5_at_1e10_and_the_thesis_rows_are_unchanged(design3_config_and_kvaerno):
+def test_design3_config_agrees_with_kvaerno5_at_1e10_and_the_thesis_rows_are_unchanged(design3_config_run):
     """The configs' Rodas5P run (rtol = atol = 1e-5, saved every 1 s over 1200 s) against Kvaerno5 at
     1e-10 (which is 1.2e-6 m off scipy's Radau at 1e-10 on D3-1): every saved state within the error
     the tolerance implies (`_assert_within_tolerance`), and the summary's thesis-criteria rows the
@@ -345,16 +350,41 @@ def test_design3_config_agrees_with_kvaerno5_at_1e10_and_the_thesis_rows_are_unc
     from formation_jax.cases import design3 as case3
     from formation_jax.summary import threshold_rows
 
-    case, (sc, res), (sc_ref, ref) = design3_config_and_kvaerno
-    assert sc.settings.solver == "Rodas5P" and sc_ref.settings.solver == "Kvaerno5" and sc_ref.settings.rtol == 1e-10
-    assert res.metrics["solver"]["success"] and ref.metrics["solver"]["success"]
-    _assert_within_tolerance(res.trajectory.ys, ref.trajectory.ys, sc.settings.rtol)
-    ours, theirs = threshold_rows(sc, res.metrics), threshold_rows(sc_ref, ref.metrics)
+    sc, res = design3_config_run
+    ref_ys, ref_metrics = _kvaerno5_reference()
+    assert sc.settings.solver == "Rodas5P"
+    assert ref_metrics["solver"]["solver"] == "Kvaerno5" and ref_metrics["solver"]["success"]
+    assert res.metrics["solver"]["success"]
+    _assert_within_tolerance(res.trajectory.ys, ref_ys, sc.settings.rtol)
+    ours, theirs = threshold_rows(sc, res.metrics), threshold_rows(sc, ref_metrics)
     assert len(ours) == len(case3.THESIS[sc.case]) > 0
     for a, b in zip(ours, theirs):
         assert a[:3] == b[:3] and a[4] == b[4] == "yes", (a, b)
     for key in case3.THESIS[sc.case]:
-        assert abs(res.metrics[key] - ref.metrics[key]) <= ROWS_TOL[key], (case, key, res.metrics[key], ref.metrics[key])
+        assert abs(res.metrics[key] - ref_metrics[key]) <= ROWS_TOL[key], (key, res.metrics[key], ref_metrics[key])
+
+
+@pytest.mark.slow
+@pytest.mark.heavy
+def test_the_stored_kvaerno5_reference_is_what_the_code_computes_now():
+    """The stored Kvaerno5 reference (benchmarks/make_design3_kvaerno5_reference.py) recomputed: every
+    saved state within 1e-6 of its own scale (the reference's own error at 1e-10 is ~1e-6 m, measured
+    against Radau) and the thesis-criteria metrics within 1e-6, so a change of the closed loop or of the
+    metrics that the stored files would hide is caught here. ~2-3 minutes."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from make_design3_kvaerno5_reference import reference
+
+    from formation_jax.cases import design3 as case3
+
+    sc, ys, metrics = reference()
+    ref_ys, ref_metrics = _kvaerno5_reference()
+    assert sc.settings.solver == "Kvaerno5" and sc.settings.rtol == 1e-10
+    assert set(ys) == set(ref_ys)
+    for k in ys:
+        assert ys[k].shape == ref_ys[k].shape, k
+        assert np.max(np.abs(ys[k] - ref_ys[k])) <= 1e-6 * (np.max(np.abs(ref_ys[k])) + 1.0), k
+    for key in case3.THESIS[sc.case]:
+        assert abs(metrics[key] - ref_metrics[key]) <= 1e-6 * (abs(ref_metrics[key]) + 1.0), key
 
 
 # ------------------------------------------------------------------ the config edge
