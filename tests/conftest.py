@@ -40,28 +40,16 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda it: _FIRST.index(module(it)) if module(it) in _FIRST else len(_FIRST))
 
 
-# A worker's resident memory [bytes] above which its compiled programs are dropped after a module
-_RELEASE_ABOVE = float(os.environ.get("FORMATION_JAX_TEST_RELEASE_GB", "3")) * 2**30
-
-
-def _resident_bytes() -> int:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-
-
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
-    """After a module, drop the compiled programs (jax.clear_caches) once the worker holds more than
-    3 GB (FORMATION_JAX_TEST_RELEASE_GB). A worker of the default suite compiles several hundred
-    programs; kept all at once they grew a worker to 7 GB, and a worker that had compiled for ~20
-    minutes aborted inside XLA twice (a segmentation fault while compiling, an abort while writing
-    the cache). Below the bound the traces and executables stay, so the next module that solves
-    the same structure neither traces nor loads it again; above it, it loads it from JAX's
-    persistent cache."""
+    """After each module, drop its compiled programs (jax.clear_caches). A worker of the
+    default suite compiles several hundred programs; kept all at once they grew a worker
+    to 7 GB, and a worker that had compiled for ~20 minutes aborted inside XLA twice
+    (a segmentation fault while compiling, an abort while writing the cache). The next
+    module that needs a program again loads it from JAX's persistent cache."""
     yield
-    if _resident_bytes() > _RELEASE_ABOVE:
-        jax.clear_caches()
-        gc.collect()
+    jax.clear_caches()
+    gc.collect()
 
 
 class SolveInUnitTest(AssertionError):
