@@ -35,7 +35,8 @@ def test_reverse_and_forward_mode_match_finite_differences():
         return cost(dd, solve(dd, y0, TS, SET))
 
     h = 1e-4 * 3000.0
-    fd = (float(Jof(3000.0 + h)) - float(Jof(3000.0 - h))) / (2 * h)
+    # as arrays: a Python float is a static argument of filter_jit (a compilation per value)
+    fd = (float(Jof(jnp.asarray(3000.0 + h))) - float(Jof(jnp.asarray(3000.0 - h)))) / (2 * h)
     # central differences have O(h^2) truncation and ~rtol/h noise: 1e-5 relative is ample
     assert float(ga) == pytest.approx(fd, rel=1e-5)
     # both differentiate the discretized solve; they differ only in how the adaptive

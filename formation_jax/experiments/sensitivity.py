@@ -212,9 +212,17 @@ def value_and_gradient(pb: Problem, mode: str):
 
 
 def metric_value(pb: Problem):
-    """(values, offset) -> metric, the same function the gradients differentiate (for finite differences)."""
+    """(values, offset) -> metric, the same function the gradients differentiate (for finite
+    differences). The values enter as float64 arrays whatever their Python or NumPy type, so
+    that every call compiles the same program: a Python float (weakly typed in JAX) in place
+    of one of `pb.values()` would otherwise compile it again (measured: 13-14 s each on D3-1)."""
     J = _metric_fn(pb, None)
-    return eqx.filter_jit(lambda values, offset=None: J(values, offset)[0])
+    jitted = eqx.filter_jit(lambda values, offset: J(values, offset)[0])
+
+    def value(values, offset=None):
+        return jitted({k: jnp.asarray(v, float) for k, v in values.items()}, offset)
+
+    return value
 
 
 def map_scenarios(fn, offsets):
