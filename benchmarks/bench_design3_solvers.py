@@ -73,8 +73,8 @@ def main():
         f = jax.jit(lambda t, x: ravel_pytree(d.vector_field(t, unravel(x)))[0])
         J = jax.jit(lambda t, x: jax.jacfwd(lambda z: ravel_pytree(d.vector_field(t, unravel(z)))[0])(x))
         t0 = time.perf_counter()
-        sol = solve_ivp(lambda t, x: np.asarray(f(t, x)), (0.0, a.t_final), np.asarray(x0), method="Radau",
-                        t_eval=np.asarray(ts), rtol=1e-10, atol=1e-10, jac=lambda t, x: np.asarray(J(t, x)))
+        sol = solve_ivp(lambda t, x: np.asarray(f(float(t), x)), (0.0, a.t_final), np.asarray(x0), method="Radau",
+                        t_eval=np.asarray(ts), rtol=1e-10, atol=1e-10, jac=lambda t, x: np.asarray(J(float(t), x)))
         ys = jax.vmap(unravel)(jnp.asarray(sol.y.T))
         np.savez(ref_path, **{k: np.asarray(v) for k, v in ys.items()})
         print(json.dumps(dict(name="radau_1e-10", status=int(sol.status), nfev=int(sol.nfev), njev=int(sol.njev),

@@ -36,8 +36,8 @@ def reference(case: int, t_final: float, tol: float = 1e-10):
     x, out = np.asarray(x0), []
     for a, b in zip(edges[:-1], edges[1:]):
         te = ts[(ts >= a) & (ts <= b)]
-        sol = solve_ivp(lambda t, x: np.asarray(f(t, x)), (a, b), x, method="Radau", t_eval=te, rtol=tol, atol=tol,
-                        jac=lambda t, x: np.asarray(J(t, x)))
+        sol = solve_ivp(lambda t, x: np.asarray(f(float(t), x)), (a, b), x, method="Radau", t_eval=te, rtol=tol, atol=tol,
+                        jac=lambda t, x: np.asarray(J(float(t), x)))
         assert sol.status == 0, sol.message
         ys = sol.y.T if not out else sol.y.T[1:] if te[0] == a else sol.y.T
         out.append(ys)

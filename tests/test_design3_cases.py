@@ -93,9 +93,10 @@ def test_d31_config_solver_agrees_with_radau_reference(d31):
     J = jax.jit(lambda t, x: jax.jacfwd(lambda z: ravel_pytree(d.vector_field(t, unravel(z)))[0])(x))
     T = 200.0
     k = int(np.searchsorted(sc.ts, T)) + 1
+    # float(t): scipy passes Python floats and NumPy scalars, each its own jit signature otherwise
     sol = solve_ivp(
-        lambda t, x: np.asarray(f(t, x)), (0.0, T), np.asarray(x0), method="Radau",
-        t_eval=sc.ts[:k], rtol=1e-10, atol=1e-10, jac=lambda t, x: np.asarray(J(t, x)),
+        lambda t, x: np.asarray(f(float(t), x)), (0.0, T), np.asarray(x0), method="Radau",
+        t_eval=sc.ts[:k], rtol=1e-10, atol=1e-10, jac=lambda t, x: np.asarray(J(float(t), x)),
     )
     assert sol.status == 0
     ref = jax.vmap(unravel)(jnp.asarray(sol.y.T))

@@ -152,9 +152,10 @@ def _diffrax(field, solver, y0, ts, tol, max_steps=200_000):
 def _radau(field, y0, ts, tol=1e-11, atol=1e-14):
     f = jax.jit(field)
     jac = jax.jit(jax.jacfwd(field, argnums=1))
-    sol = solve_ivp(lambda t, y: np.asarray(f(t, jnp.asarray(y))), (0.0, float(ts[-1])), np.asarray(y0),
+    # float(t): scipy passes Python floats and NumPy scalars, each its own jit signature otherwise
+    sol = solve_ivp(lambda t, y: np.asarray(f(float(t), jnp.asarray(y))), (0.0, float(ts[-1])), np.asarray(y0),
                     method="Radau", t_eval=np.asarray(ts), rtol=tol, atol=atol,
-                    jac=lambda t, y: np.asarray(jac(t, jnp.asarray(y))))
+                    jac=lambda t, y: np.asarray(jac(float(t), jnp.asarray(y))))
     assert sol.status == 0
     return sol.y.T
 
