@@ -371,7 +371,7 @@ def test_the_stored_kvaerno5_reference_is_what_the_code_computes_now():
     """The stored Kvaerno5 reference (benchmarks/make_design3_kvaerno5_reference.py) recomputed: every
     saved state within 1e-6 of its own scale (the reference's own error at 1e-10 is ~1e-6 m, measured
     against Radau) and the thesis-criteria metrics within 1e-6, so a change of the closed loop or of the
-    metrics that the stored files would hide is caught here. ~2-3 minutes."""
+    metrics that the stored files would hide is caught here (1 min 55 s measured, one core)."""
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from make_design3_kvaerno5_reference import reference
 
