@@ -1,7 +1,9 @@
 """The closed loops' vector field against the frozen oracle (tests/data/vector_field_oracle.npz,
 written by tests/vector_field_cases.py from the code before the structure-of-arrays rewrite of
-issue 16): every design, every fault kind (hard and smooth), both damping frames of Design 1,
-six random states and times per case, to 1e-12 relative.
+issue 16; Design 3's link losses and relative headings (3.188) from the code before its closed
+loop was written elementwise, issue 17): every design, every fault kind (hard and smooth),
+both damping frames of Design 1, Design 3 with and without relative headings, six random
+states and times per case, to 1e-12 relative.
 
 Each case's six states are evaluated in one eager vmap (op by op: no compilation per fault
 structure; the batched evaluation is itself part of what is checked, since the batch engine
@@ -46,7 +48,7 @@ def test_oracle_covers_every_case():
     """The frozen file holds every case that vector_field_cases.py defines (a new case needs a
     new oracle, written by the code it is meant to freeze)."""
     assert _case_names() == sorted(_cases())
-    assert len(_case_names()) == 34
+    assert len(_case_names()) == 39
 
 
 @pytest.mark.parametrize("name", _case_names())

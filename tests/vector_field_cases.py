@@ -1,8 +1,10 @@
 """The closed loops whose vector field is frozen in tests/data/vector_field_oracle.npz: every
 design, every fault kind (hard and smooth), both damping frames of Design 1, and random
 states and times around each case's start. `python tests/vector_field_cases.py OUT.npz`
-(with PYTHONPATH at the implementation to freeze) writes the file; test_vector_field_oracle.py
-compares the present code with it."""
+(with PYTHONPATH at the implementation to freeze) writes the file; `... --add FILE.npz` writes
+only the cases FILE does not hold yet into it (a new case is frozen by the code of its day,
+the old entries stay as they were); test_vector_field_oracle.py compares the present code
+with it."""
 
 from __future__ import annotations
 
@@ -43,9 +45,12 @@ def _faults(kind, r, p, smooth):
 
 KINDS = {"design1": ("blackout", "effectiveness", "surge_limit", "force_limit", "link_loss"),
          "design2": ("blackout", "effectiveness", "surge_limit", "force_limit", "estimator_freeze", "link_loss"),
-         "design3": ("blackout", "surge_limit", "force_limit")}
+         "design3": ("blackout", "surge_limit", "force_limit", "link_loss")}
 CONFIGS = {"design1": "design1_case1.toml", "design1_earth": "paper_blackout.toml", "design2": "design2_case1.toml",
-           "design3": "design3_case1.toml"}
+           "design3": "design3_case1.toml", "design3_heading": "design3_case2.toml"}
+# Fault kinds of the variants beyond their design's own list (the Earth-frame damping of
+# Design 1 and Design 3's relative headings (3.188) change the laws, not the fault chain).
+VARIANT_KINDS = {"design1_earth": ("blackout",), "design3_heading": ("link_loss",)}
 
 
 def cases():
@@ -61,7 +66,7 @@ def cases():
         des = key.split("_")[0]
         r = int(np.shape(sc.y0["eta"])[0])
         p = r - 1 if des != "design3" else r
-        for kind in KINDS[des] if key != "design1_earth" else ("blackout",):
+        for kind in VARIANT_KINDS.get(key, KINDS[des]):
             for smooth in (False, True):
                 f = _faults(kind, r, p, smooth)
                 out[f"{key}_{kind}{'_smooth' if smooth else ''}"] = (eqx.tree_at(lambda d: d.faults, d, Faults((f,))), sc.y0, float(sc.ts[-1]))
@@ -83,10 +88,13 @@ def random_states(y0, n, seed):
     return out
 
 
-def evaluate_all():
+def evaluate_all(only=None):
+    """The oracle's entries of every case (or of the cases named in `only`)."""
     data = {}
     f = (lambda d, t, y: d.vector_field(t, y)) if EAGER else eqx.filter_jit(lambda d, t, y: d.vector_field(t, y))
     for i, (name, (d, y0, tmax)) in enumerate(sorted(cases().items())):
+        if only is not None and name not in only:
+            continue
         rng = np.random.default_rng(1000 + i)
         for j, y in enumerate(random_states(y0, N_STATES, seed=i)):
             t = float(rng.uniform(0.0, min(tmax, 800.0)))
@@ -100,4 +108,12 @@ def evaluate_all():
 
 if __name__ == "__main__":
     jax.config.update("jax_enable_x64", True)
-    np.savez_compressed(sys.argv[1], **evaluate_all())
+    if sys.argv[1] == "--add":
+        with np.load(sys.argv[2]) as old:
+            frozen = {k: old[k] for k in old.files}
+        have = {k.split("/")[0] for k in frozen}
+        new = evaluate_all(only=set(cases()) - have)
+        print("added:", sorted({k.split("/")[0] for k in new}))
+        np.savez_compressed(sys.argv[2], **frozen, **new)
+    else:
+        np.savez_compressed(sys.argv[1], **evaluate_all())

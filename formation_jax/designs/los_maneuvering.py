@@ -65,10 +65,10 @@ import numpy as np
 
 from ..fields import array_field
 from ..activation import Exponential, One
-from .. import checks
+from .. import checks, graph, linalg3
 from ..closed_loop import Control
 from ..faults import Faults, NoFaults
-from ..kinematics import angle_error, rotation, rotation2
+from ..kinematics import angle_error, rotate, with_heading
 from ..paths import Path
 from ..schedules import Schedule
 from ..vessel import Vessel
@@ -78,8 +78,8 @@ S2D = np.array([[0.0, -1.0], [1.0, 0.0]])  # NumPy: importing must not start the
 
 
 def desired_pose(zeta, l_i):
-    """eta_di = zeta + R(zeta_3) l_i (3.134)."""
-    return zeta + rotation(zeta[2]) @ l_i
+    """eta_di = zeta + R(zeta_3) l_i (3.134), for one l_i (3,) or all vessels' l (r, 3) at once."""
+    return zeta + rotate(zeta[2], l_i)
 
 
 def _safe_direction(w, tiny=1e-12):
@@ -171,10 +171,16 @@ class LosManeuvering(Design):
     # ------------------------------------------------------------ path / LOS
     def path_frame(self, p, theta):
         """(s, e, psi_d): along- and cross-track errors (3.125) and the path heading (3.124)."""
-        pd = self.path.position(theta)
-        psi_d = self.path.heading(theta)
-        eps = rotation2(psi_d).T @ (p - pd)
-        return eps[0], eps[1], psi_d
+        return self._path_frame(p, theta)[:3]
+
+    def _path_frame(self, p, theta):
+        """(s, e, psi_d, |p_d^theta|): `path_frame` and the path's speed norm, from one
+        evaluation of p_d and its tangent. (s, e) = R_2D(psi_d)^T (p - p_d), elementwise."""
+        pd, d = jax.jvp(self.path.position, (theta,), (jnp.ones_like(theta),))
+        psi_d = jnp.arctan2(d[1], d[0])  # (3.3)
+        c, sn = jnp.cos(psi_d), jnp.sin(psi_d)
+        dx, dy = p[0] - pd[0], p[1] - pd[1]
+        return c * dx + sn * dy, -sn * dx + c * dy, psi_d, jnp.sqrt(d[0] ** 2 + d[1] ** 2)
 
     def psi_los(self, p, theta):
         """psi_los(p, theta) = psi_d(theta) + atan(-e / Delta) (3.128)."""
@@ -198,18 +204,16 @@ class LosManeuvering(Design):
         `links` (r,) in [0, 1]: availability of each vessel's link to the frame update
         (faults.LinkLoss); a lost vessel's z_1i drops out of |z_1|_L^2."""
         l, l_dot = self.configuration(t, xi)
-        eta_d = jax.vmap(desired_pose, in_axes=(None, 0))(zeta, l)
-        z1 = eta - eta_d
-        z1 = z1.at[:, 2].set(angle_error(eta[:, 2], eta_d[:, 2]))  # Sec. 3.4.5.1
-        zf = (z1 if links is None else z1 * links[:, None]).reshape(-1)
-        z1_L = zf @ self.L @ zf
+        eta_d = desired_pose(zeta, l)
+        z1 = with_heading(eta - eta_d, angle_error(eta[:, 2], eta_d[:, 2]))  # Sec. 3.4.5.1
+        z1_L = self.formation_energy(z1 if links is None else z1 * links[:, None])
         s1, s2 = self.sigma1(z1_L), self.sigma2(z1_L)
         U = self.U_d(t)
         p = zeta[:2]
-        s, e, _ = self.path_frame(p, theta)
+        s, e, _, speed_norm = self._path_frame(p, theta)
         f_p = jnp.stack([jnp.cos(zeta[2]), jnp.sin(zeta[2])]) * U * s1  # (3.153)
         f_theta = (
-            self.Delta / jnp.sqrt(self.Delta**2 + e**2) * U * s1 / self.path.speed_norm(theta) + self.mu_theta * s
+            self.Delta / jnp.sqrt(self.Delta**2 + e**2) * U * s1 / speed_norm + self.mu_theta * s
         )  # (3.151): mu_theta p_d^theta^T / |p_d^theta| (p - p_d) = mu_theta s
         psi_los, psi_los_rate = jax.jvp(self.psi_los, (p, theta), (f_p, f_theta))
         zt = angle_error(zeta[2], psi_los)  # (3.165), Algorithm 1
@@ -230,17 +234,21 @@ class LosManeuvering(Design):
             cross_track=e,
         )
 
+    def formation_energy(self, z1):
+        """|z_1|_L^2 = z_1^T L z_1 (3.148) of the stacked z_1 (r, 3): with an L known to be block
+        diagonal at trace time, sum_i z_1i^T L_ii z_1i (its zeros skipped, linalg3), else the full
+        quadratic form."""
+        if graph.is_block_diagonal(self.L, 3):
+            return jnp.sum(linalg3.quadratic(z1, graph.diagonal_blocks(np.asarray(self.L), 3)))
+        return linalg3.quadratic(z1.reshape(-1), self.L)
+
     # ------------------------------------------------------------ backstepping
     def virtual_control(self, zeta, eta, theta, t, xi, links=None):
         """alpha_i (3.158) for all vessels, shape (r, 3), and the FrameTerms."""
         fr = self.frame_terms(zeta, eta, theta, t, xi, links)
-
-        def one(eta_i, l_i, l_dot_i, A1_i, z1_i):
-            # eta_di^zeta f_zeta + eta_di^t = d/dt eta_di along (zeta_dot = f_zeta, l_dot)
-            _, eta_d_rate = jax.jvp(desired_pose, (zeta, l_i), (fr.f_zeta, l_dot_i))
-            return rotation(eta_i[2]).T @ (eta_d_rate + A1_i @ z1_i)
-
-        alpha = jax.vmap(one)(eta, fr.l, fr.l_dot, self.A1, fr.z1)
+        # eta_di^zeta f_zeta + eta_di^t = d/dt eta_di along (zeta_dot = f_zeta, l_dot), all vessels at once
+        _, eta_d_rate = jax.jvp(desired_pose, (zeta, fr.l), (fr.f_zeta, fr.l_dot))
+        alpha = rotate(eta[:, 2], eta_d_rate + linalg3.matvec(self.A1, fr.z1), transpose=True)
         return alpha, fr
 
     def alpha(self, zeta, eta, theta, t, xi=None):
@@ -254,17 +262,47 @@ class LosManeuvering(Design):
         With `links`, the frame update's view: a vessel whose link is lost is left out."""
         xi = self._xi(xi)
         alpha, fr = self.virtual_control(zeta, eta, theta, t, xi, links)
-        return self._V3(fr, nu - alpha, links)
+        return self._V3(fr.z1, nu - alpha, fr.zeta3_tilde, links)
 
-    def _V3(self, fr, z2, links=None):
-        z1 = fr.z1
+    def _V3(self, z1, z2, zeta3_tilde, links=None):
         if links is not None:
             z1, z2 = z1 * links[:, None], z2 * links[:, None]
-        return quadratic_sum(z1, self.P1) + quadratic_sum(z2, self.vessels.M) + 0.5 * self.rho * fr.zeta3_tilde**2
+        return quadratic_sum(z1, self.P1) + quadratic_sum(z2, self.vessels.M) + 0.5 * self.rho * zeta3_tilde**2
 
     def V3_gradient(self, zeta, eta, nu, theta, t, xi=None, links=None):
-        """V_3^zeta (3.167), a 3-vector, by forward-mode autodiff."""
-        return jax.jacfwd(self.V3)(zeta, eta, nu, theta, t, xi, links)
+        """V_3^zeta (3.167), a 3-vector, by forward-mode autodiff (`backstepping`)."""
+        return self.backstepping(zeta, eta, nu, theta, t, self._xi(xi), links)[2]
+
+    def backstepping(self, zeta, eta, nu, theta, t, xi, links=None, along=None):
+        """(alpha (3.158), FrameTerms, V_3^zeta (3.167), delta (3.162)) from one linearization
+        of alpha in (zeta, eta_bar, theta, t, xi).
+
+        V_3^zeta: the rate of V_3 (3.166) along each zeta direction, through alpha, z_1 and
+        zeta3_tilde (a jvp of V_3 in those). delta: the rate of alpha along
+        (f_zeta, R nu, f_theta, 1, xi_dot), where `along(fr)` gives (eta_dot, xi_dot) from
+        the FrameTerms (the heading filter's rate needs them); note f_zeta, not zeta_dot:
+        the omega_zeta part of alpha_dot (3.161) is what the gradient law cancels. Without
+        `along`, delta is None. The four directions go through the linearization at once
+        (a vmap), so alpha is traced once for all of them."""
+        (alpha, fr), rate = jax.linearize(
+            lambda zz, ee, th, tt, xx: self.virtual_control(zz, ee, th, tt, xx, links), zeta, eta, theta, t, xi)
+        eye = jnp.eye(3, dtype=zeta.dtype)
+        dz, de, dth, dt, dxi = eye, jnp.zeros((3,) + eta.shape, eta.dtype), jnp.zeros(3, theta.dtype), \
+            jnp.zeros(3, t.dtype), jnp.zeros((3,) + xi.shape, xi.dtype)
+        if along is not None:
+            eta_dot, xi_dot = along(fr)
+            dz, de = jnp.concatenate([fr.f_zeta[None], dz]), jnp.concatenate([eta_dot[None], de])
+            dth, dt = jnp.concatenate([fr.f_theta[None], dth]), jnp.concatenate([jnp.ones_like(t)[None], dt])
+            dxi = jnp.concatenate([xi_dot[None], dxi])
+        d_alpha, d_fr = jax.vmap(rate)(dz, de, dth, dt, dxi)
+        n = 0 if along is None else 1
+
+        def v3(a, z1, zt):
+            return self._V3(z1, nu - a, zt, links)
+
+        V3_zeta = jax.vmap(lambda da, dz1, dzt: jax.jvp(v3, (alpha, fr.z1, fr.zeta3_tilde), (da, dz1, dzt))[1])(
+            d_alpha[n:], d_fr.z1[n:], d_fr.zeta3_tilde[n:])
+        return alpha, fr, V3_zeta, (d_alpha[0] if along is not None else None)
 
     def heading_filter(self, xi, fr, U):
         """(xi_dot, psi_r) of algorithm (3.188); xi = (psi_c, psi_c_dot, psi_c_ddot) per vessel."""
@@ -296,33 +334,28 @@ class LosManeuvering(Design):
         eta, nu, theta, zeta, om = y["eta"], y["nu"], y["theta"], y["zeta"], y["omega_zeta"]
         xi = y["psi_c"] if self.relative_heading else jnp.zeros((self.r, 3))
         t = jnp.asarray(t, dtype=eta.dtype)
-        Rs = jax.vmap(rotation)(eta[:, 2])
-        eta_dot = jnp.einsum("rij,rj->ri", Rs, nu)
+        psi = eta[:, 2]
+        eta_dot = rotate(psi, nu)
 
-        alpha, fr = self.virtual_control(zeta, eta, theta, t, xi, links)
-        if self.relative_heading:
-            xi_dot, psi_r = self.heading_filter(xi, fr, self.U_d(t))
-        else:
-            xi_dot, psi_r = jnp.zeros_like(xi), jnp.zeros((self.r,))
+        def heading_rates(fr):
+            if self.relative_heading:
+                return self.heading_filter(xi, fr, self.U_d(t))
+            return jnp.zeros_like(xi), jnp.zeros((self.r,))
 
-        # delta_i (3.162): the rate of alpha along (f_zeta, R nu, f_theta, 1, xi_dot)
-        _, delta = jax.jvp(
-            lambda zz, ee, th, tt, xx: self.virtual_control(zz, ee, th, tt, xx, links)[0],
-            (zeta, eta, theta, t, xi),
-            (fr.f_zeta, eta_dot, fr.f_theta, jnp.ones_like(t), xi_dot),
-        )
+        # alpha (3.158), V_3^zeta (3.167) and delta_i (3.162), the rate of alpha along
+        # (f_zeta, R nu, f_theta, 1, xi_dot), from one linearization
+        alpha, fr, V3_zeta, delta = self.backstepping(
+            zeta, eta, nu, theta, t, xi, links, along=lambda fr: (eta_dot, heading_rates(fr)[0]))
+        xi_dot, psi_r = heading_rates(fr)
         z2 = nu - alpha
-        V3_zeta = self.V3_gradient(zeta, eta, nu, theta, t, xi, links)  # (3.167)
-
-        def law(vessel, P1, K_d, R, z1_i, z2_i, nu_i, alpha_i, delta_i):
-            return (
-                -R.T @ P1 @ z1_i
-                - K_d @ z2_i
-                + (vessel.damping(nu_i) + vessel.coriolis(nu_i)) @ alpha_i
-                + vessel.M @ delta_i
-            )  # (3.164)
-
-        tau_cmd = jax.vmap(law)(self.vessels, self.P1, self.K_d, Rs, fr.z1, z2, nu, alpha, delta)
+        vs = self.vessels
+        tau_cmd = (
+            -rotate(psi, linalg3.matvec(self.P1, fr.z1), transpose=True)
+            - linalg3.matvec(self.K_d, z2)
+            + vs.damping_force(nu, alpha)
+            + vs.coriolis_force(nu, alpha)
+            + linalg3.matvec(vs.M, delta)
+        )  # (3.164), all vessels at once
         zeta_dot = fr.f_zeta - om  # (3.149)
         om_dot = self.A_zeta @ (-om + self.mu_zeta * V3_zeta)  # (3.168)
 
@@ -331,7 +364,7 @@ class LosManeuvering(Design):
             derivative["psi_c"] = xi_dot
 
         # Lyapunov function V_4 (3.169) and its rate bound (proof of Theorem 3)
-        V4 = self._V3(fr, z2) + 0.5 / self.mu_zeta * om @ jnp.linalg.solve(self.A_zeta, om)
+        V4 = self._V3(fr.z1, z2, fr.zeta3_tilde) + 0.5 / self.mu_zeta * om @ jnp.linalg.solve(self.A_zeta, om)
         Q1 = -(self.P1 @ self.A1 + jnp.swapaxes(self.A1, 1, 2) @ self.P1)
         V4_bound = (
             -quadratic_sum(fr.z1, Q1)
@@ -340,7 +373,7 @@ class LosManeuvering(Design):
             - om @ om / self.mu_zeta
         )
         # velocity of F in its own axes: (surge, sway, yaw rate)
-        frame_velocity = rotation(zeta[2]).T @ zeta_dot
+        frame_velocity = rotate(zeta[2], zeta_dot, transpose=True)
         out = {
             "eta_d": fr.eta_d,
             "z1": fr.z1,
@@ -377,8 +410,7 @@ class LosManeuvering(Design):
 
     def quadratic_errors(self, signals):
         """(z_1^T L z_1 of (3.148), e^2 + s^2 of (3.125))."""
-        z1 = signals["z1"].reshape(-1)
-        return z1 @ self.L @ z1, signals["cross_track"] ** 2 + signals["along_track"] ** 2
+        return self.formation_energy(signals["z1"]), signals["cross_track"] ** 2 + signals["along_track"] ** 2
 
     @property
     def n_links(self):
