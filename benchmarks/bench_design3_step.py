@@ -2,7 +2,8 @@
 
 Every piece runs N times inside one jitted `lax.fori_loop` (as inside diffrax's loop: no
 dispatch per call); reported is the CPU time per call (time.process_time, median of the
-rounds), at the D3-1 state at t = 100 s (configs/design3_case1.toml):
+rounds), at the D3-1 state at t = 100 s (configs/design3_case1.toml; --case 2: D3-2's,
+configs/design3_case2.toml, with the heading filter (3.188)):
 
   f              the closed loop's right-hand side (flat state)
   J jacfwd       df/d(y, t) by jax.jacfwd (26 tangents), what solvers/rosenbrock.py forms
@@ -46,8 +47,9 @@ def main():
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--case", type=int, default=1, help="1: D3-1, 2: D3-2")
     a = ap.parse_args()
-    sc = load_scenario(HERE.parent / "configs" / "design3_case1.toml")
+    sc = load_scenario(HERE.parent / "configs" / f"design3_case{a.case}.toml")
     d = sc.design
     tr = simulate(d, sc.y0, jnp.linspace(0.0, 100.0, 11), sc.settings)
     y = jax.tree_util.tree_map(lambda v: v[-1], tr.ys)
@@ -111,7 +113,7 @@ def main():
             c0 = time.process_time()
             jax.block_until_ready(g(z0))
             cpu[k].append((time.process_time() - c0) / N * 1e6)
-    print(f"\n| piece (D3-1 at t = 100 s) | CPU us per call (median of {a.rounds} rounds of {N}) | min |")
+    print(f"\n| piece (D3-{a.case} at t = 100 s) | CPU us per call (median of {a.rounds} rounds of {N}) | min |")
     print("|---|---|---|")
     rows = {}
     for k, v in cpu.items():
