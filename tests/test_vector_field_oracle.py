@@ -5,9 +5,12 @@ loop was written elementwise, issue 17): every design, every fault kind (hard an
 both damping frames of Design 1, Design 3 with and without relative headings, six random
 states and times per case, to 1e-12 relative.
 
-Each case's six states are evaluated in one eager vmap (op by op: no compilation per fault
-structure; the batched evaluation is itself part of what is checked, since the batch engine
-vmaps the vector field)."""
+Each case's six states are evaluated in one eager vmap under `jax.disable_jit()`: op by op, so
+no program is compiled per case (the closed loop's jitted `step` would compile each of the 39
+structures, ~1.5 s each: 58 against 27 s for all cases with an empty cache); the same Python
+code, the design's concrete arrays still concrete (closed_loop.step). The batched evaluation
+is itself part of what is checked, since the batch engine vmaps the vector field. The
+compiled programs are what the solve tests check."""
 
 from __future__ import annotations
 
@@ -58,7 +61,8 @@ def test_vector_field_equals_oracle(name):
     t = np.stack([data[f"{name}/{j}/t"] for j in range(vfc.N_STATES)])
     y = _stacked(data, name, "y")
     want = _stacked(data, name, "dy")
-    got = jax.vmap(lambda tt, yy: design.vector_field(tt, yy))(t, y)
+    with jax.disable_jit():
+        got = jax.vmap(lambda tt, yy: design.vector_field(tt, yy))(t, y)
     assert sorted(got) == sorted(want)
     for k in want:
         g, w = np.asarray(got[k]), want[k]

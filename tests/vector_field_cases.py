@@ -17,7 +17,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 N_STATES = 6
-EAGER = True  # op by op: no compilation per fault structure (the comparison tolerance is 1e-12)
+EAGER = True  # op by op (jax.disable_jit): no compilation per fault structure (the comparison tolerance is 1e-12)
 
 
 def _faults(kind, r, p, smooth):
@@ -98,7 +98,11 @@ def evaluate_all(only=None):
         rng = np.random.default_rng(1000 + i)
         for j, y in enumerate(random_states(y0, N_STATES, seed=i)):
             t = float(rng.uniform(0.0, min(tmax, 800.0)))
-            dy = f(d, t, y)
+            if EAGER:
+                with jax.disable_jit():
+                    dy = f(d, t, y)
+            else:
+                dy = f(d, t, y)
             data[f"{name}/{j}/t"] = np.asarray(t)
             for k in y:
                 data[f"{name}/{j}/y/{k}"] = np.asarray(y[k])
