@@ -30,11 +30,18 @@ The closed loop (Table 3.3):
 Every partial derivative of Appendix C.6 (alpha^zeta, alpha^theta, alpha^t,
 alpha^eta_bar), psi_los^p, psi_los^theta and the gradient V_3^zeta come from
 forward-mode autodiff: eta_di^zeta f_zeta + eta_di^t is one jvp of (3.134);
-psi_los^p f_p + psi_los^theta f_theta is one jvp of (3.128); delta_i is one jvp
+psi_los^p f_p + psi_los^theta f_theta is one jvp of (3.128); delta_i is the rate
 of alpha along (f_zeta, R nu, f_theta, 1) -- note f_zeta, not zeta_dot: the
 omega_zeta part of alpha_dot (3.161) is what the gradient law cancels; V_3^zeta
-is jacfwd of V_3 in zeta. The hand-written Appendix C.6 formulas are test oracles
+is the rate of V_3 along zeta's three directions. alpha is linearized once and
+those four directions go through the linearization together (`backstepping`).
+The hand-written Appendix C.6 formulas are test oracles
 (tests/test_design3_oracles.py), where two typos of the appendix are recorded.
+
+For speed (benchmarks/RESULTS.md, "Design 3's closed loop written elementwise") the
+small algebra is elementwise as in Design 1 (`kinematics.rotate`, `linalg3`: no 3x3
+rotation matrices, the law (3.164) for all vessels at once, zeros of gains known at
+trace time skipped, |z_1|_L^2 of a block-diagonal L without a dot op).
 
 Nothing in alpha depends on nu, so unlike Design 1 there is no algebraic loop.
 
