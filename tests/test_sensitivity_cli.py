@@ -241,6 +241,9 @@ def test_implicit_run_writes_the_outcome_metrics_on_the_plain_steps(tmp_path):
     # against the rtol = 1e-5 the config integrates at)
     for a, b in zip(jax.tree_util.tree_leaves(plain.ys), jax.tree_util.tree_leaves(traj.ys)):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-8, atol=1e-5)
-    assert outc.as_dict()["sync_energy"] == pytest.approx(m["sync_energy"], rel=1e-12)
+    # `run`'s exported program (the solve and the signals) and simulate_outcomes' are two compiled
+    # programs of the same solve: the same steps, the integral equal to rounding (measured 5.4e-11
+    # relative since Design 3's closed loop was written elementwise; < 1e-12 before)
+    assert outc.as_dict()["sync_energy"] == pytest.approx(m["sync_energy"], rel=1e-9)
     # the thesis's end state (|z1| ~ 1e-5..1e-4 at 1200 s, configs/design3_case1.toml): z_1(T)^T L z_1(T) small
     assert 0.0 < m["terminal_sync_error"] < 1e-6 and m["sync_energy"] > 0.0

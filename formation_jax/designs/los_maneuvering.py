@@ -291,6 +291,7 @@ class LosManeuvering(Design):
         the omega_zeta part of alpha_dot (3.161) is what the gradient law cancels. Without
         `along`, delta is None. The four directions go through the linearization at once
         (a vmap), so alpha is traced once for all of them."""
+        theta, t = jnp.asarray(theta, dtype=zeta.dtype), jnp.asarray(t, dtype=zeta.dtype)
         (alpha, fr), rate = jax.linearize(
             lambda zz, ee, th, tt, xx: self.virtual_control(zz, ee, th, tt, xx, links), zeta, eta, theta, t, xi)
         eye = jnp.eye(3, dtype=zeta.dtype)
