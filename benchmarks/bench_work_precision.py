@@ -19,7 +19,7 @@ and prints a Markdown table per design:
     flock /tmp/bench.lock taskset -c 1 python benchmarks/bench_work_precision.py              # both designs
     flock /tmp/bench.lock taskset -c 1 python benchmarks/bench_work_precision.py --quick      # N = 50, 1 round
     python benchmarks/bench_work_precision.py --plot-only                                   # redraw, print tables
-    ... --design design1 --tols 1e-5 1e-6 1e-7 --solvers Tsit5 Vern6
+    ... --design design1 --tols 1e-5 1e-6 1e-7 --solvers Tsit5 Vern6 [--tag 2026-12-21]
 """
 
 from __future__ import annotations
@@ -158,7 +158,7 @@ def table(meta, rows):
     return "\n".join(lines)
 
 
-def plot(results):
+def plot(results, out):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -177,10 +177,12 @@ def plot(results):
         ax.set(xlabel=xl, ylabel="max final position error [m]",
                title=f"{meta['design']}: work-precision, N = {meta['N']}, 0..{meta['t_final']:.0f} s")
         ax.grid(True, which="both", alpha=0.3)
-        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        # within one decade the minor ticks carry the values
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(HERE / "work_precision.png", dpi=110)
+    fig.savefig(out, dpi=110)
 
 
 def main():
@@ -193,28 +195,33 @@ def main():
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--plot-only", action="store_true", help="redraw work_precision.png from the JSON files")
+    ap.add_argument("--tag", default="", help="suffix of the files written and read (results_work_precision_"
+                    "<design>_<tag>.json, work_precision_<tag>.png), so that a new run keeps the earlier ones")
     a = ap.parse_args()
     if a.quick:
         a.tols, a.n, a.rounds = [1e-5, 1e-6, 1e-7], 50, 1
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     designs = ("design1", "design2") if a.design == "both" else (a.design,)
+    suffix = f"_{a.tag}" if a.tag else ""
     for design in designs if not a.plot_only else ():
         meta, rows = run_design(design, a)
         meta.update(date=started, command="python " + " ".join(sys.argv), load=os.getloadavg(),
                     affinity=sorted(os.sched_getaffinity(0)))
-        (HERE / f"results_work_precision_{design}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+        (HERE / f"results_work_precision_{design}{suffix}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
         print(table(meta, rows), flush=True)
     # the diagram holds every design measured so far (one JSON file each)
     results = []
     for design in ("design1", "design2"):
-        f = HERE / f"results_work_precision_{design}.json"
+        f = HERE / f"results_work_precision_{design}{suffix}.json"
+        if not f.exists():  # a tagged run of one design: the other design's latest untagged file
+            f = HERE / f"results_work_precision_{design}.json"
         if f.exists():
             j = json.loads(f.read_text())
             results.append((j["meta"], j["rows"]))
             if a.plot_only:
                 print(table(j["meta"], j["rows"]))
-    plot(results)
-    print("wrote results_work_precision_*.json and work_precision.png")
+    plot(results, HERE / f"work_precision{suffix}.png")
+    print(f"wrote results_work_precision_*{suffix}.json and work_precision{suffix}.png")
 
 
 if __name__ == "__main__":
