@@ -29,12 +29,13 @@ The closed loop (Table 3.3):
 
 Every partial derivative of Appendix C.6 (alpha^zeta, alpha^theta, alpha^t,
 alpha^eta_bar), psi_los^p, psi_los^theta and the gradient V_3^zeta come from
-forward-mode autodiff: eta_di^zeta f_zeta + eta_di^t is one jvp of (3.134);
+autodiff (forward mode; V_3^zeta by reverse mode): eta_di^zeta f_zeta + eta_di^t is one jvp of (3.134);
 psi_los^p f_p + psi_los^theta f_theta is one jvp of (3.128); delta_i is the rate
 of alpha along (f_zeta, R nu, f_theta, 1) -- note f_zeta, not zeta_dot: the
 omega_zeta part of alpha_dot (3.161) is what the gradient law cancels; V_3^zeta
-is the rate of V_3 along zeta's three directions. alpha is linearized once and
-those four directions go through the linearization together (`backstepping`).
+is the gradient of V_3 in zeta. alpha is linearized once: delta is that linearization
+applied to the trajectory's direction, V_3^zeta its transpose applied to V_3's gradient
+in (alpha, z_1, zeta3_tilde) (`backstepping`).
 The hand-written Appendix C.6 formulas are test oracles
 (tests/test_design3_oracles.py), where two typos of the appendix are recorded.
 
@@ -277,40 +278,38 @@ class LosManeuvering(Design):
         return quadratic_sum(z1, self.P1) + quadratic_sum(z2, self.vessels.M) + 0.5 * self.rho * zeta3_tilde**2
 
     def V3_gradient(self, zeta, eta, nu, theta, t, xi=None, links=None):
-        """V_3^zeta (3.167), a 3-vector, by forward-mode autodiff (`backstepping`)."""
+        """V_3^zeta (3.167), a 3-vector, by autodiff (`backstepping`)."""
         return self.backstepping(zeta, eta, nu, theta, t, self._xi(xi), links)[2]
 
     def backstepping(self, zeta, eta, nu, theta, t, xi, links=None, along=None):
         """(alpha (3.158), FrameTerms, V_3^zeta (3.167), delta (3.162)) from one linearization
         of alpha in (zeta, eta_bar, theta, t, xi).
 
-        V_3^zeta: the rate of V_3 (3.166) along each zeta direction, through alpha, z_1 and
-        zeta3_tilde (a jvp of V_3 in those). delta: the rate of alpha along
-        (f_zeta, R nu, f_theta, 1, xi_dot), where `along(fr)` gives (eta_dot, xi_dot) from
-        the FrameTerms (the heading filter's rate needs them); note f_zeta, not zeta_dot:
-        the omega_zeta part of alpha_dot (3.161) is what the gradient law cancels. Without
-        `along`, delta is None. The four directions go through the linearization at once
-        (a vmap), so alpha is traced once for all of them."""
+        delta: the rate of alpha along (f_zeta, R nu, f_theta, 1, xi_dot), where `along(fr)`
+        gives (eta_dot, xi_dot) from the FrameTerms (the heading filter's rate needs them);
+        note f_zeta, not zeta_dot: the omega_zeta part of alpha_dot (3.161) is what the
+        gradient law cancels. Without `along`, delta is None. V_3^zeta: the gradient of V_3
+        (3.166) through alpha, z_1 and zeta3_tilde, by the transpose of the same
+        linearization (reverse mode: one pass for the three components). Forward mode for
+        the three made the closed loop's Jacobian 2.4x dearer under vmap (benchmarks/
+        RESULTS.md, "Design 3's closed loop written elementwise")."""
         theta, t = jnp.asarray(theta, dtype=zeta.dtype), jnp.asarray(t, dtype=zeta.dtype)
+        primals = (zeta, eta, theta, t, xi)
         (alpha, fr), rate = jax.linearize(
-            lambda zz, ee, th, tt, xx: self.virtual_control(zz, ee, th, tt, xx, links), zeta, eta, theta, t, xi)
-        eye = jnp.eye(3, dtype=zeta.dtype)
-        dz, de, dth, dt, dxi = eye, jnp.zeros((3,) + eta.shape, eta.dtype), jnp.zeros(3, theta.dtype), \
-            jnp.zeros(3, t.dtype), jnp.zeros((3,) + xi.shape, xi.dtype)
-        if along is not None:
-            eta_dot, xi_dot = along(fr)
-            dz, de = jnp.concatenate([fr.f_zeta[None], dz]), jnp.concatenate([eta_dot[None], de])
-            dth, dt = jnp.concatenate([fr.f_theta[None], dth]), jnp.concatenate([jnp.ones_like(t)[None], dt])
-            dxi = jnp.concatenate([xi_dot[None], dxi])
-        d_alpha, d_fr = jax.vmap(rate)(dz, de, dth, dt, dxi)
-        n = 0 if along is None else 1
+            lambda zz, ee, th, tt, xx: self.virtual_control(zz, ee, th, tt, xx, links), *primals)
 
         def v3(a, z1, zt):
             return self._V3(z1, nu - a, zt, links)
 
-        V3_zeta = jax.vmap(lambda da, dz1, dzt: jax.jvp(v3, (alpha, fr.z1, fr.zeta3_tilde), (da, dz1, dzt))[1])(
-            d_alpha[n:], d_fr.z1[n:], d_fr.zeta3_tilde[n:])
-        return alpha, fr, V3_zeta, (d_alpha[0] if along is not None else None)
+        _, v3_vjp = jax.vjp(v3, alpha, fr.z1, fr.zeta3_tilde)
+        d_alpha, d_z1, d_zt = v3_vjp(jnp.ones((), zeta.dtype))
+        d_fr = eqx.tree_at(lambda f: (f.z1, f.zeta3_tilde), jax.tree_util.tree_map(jnp.zeros_like, fr), (d_z1, d_zt))
+        V3_zeta = jax.linear_transpose(rate, *primals)((d_alpha, d_fr))[0]
+        delta = None
+        if along is not None:
+            eta_dot, xi_dot = along(fr)
+            delta = rate(fr.f_zeta, eta_dot, fr.f_theta, jnp.ones_like(t), xi_dot)[0]
+        return alpha, fr, V3_zeta, delta
 
     def heading_filter(self, xi, fr, U):
         """(xi_dot, psi_r) of algorithm (3.188); xi = (psi_c, psi_c_dot, psi_c_ddot) per vessel."""
