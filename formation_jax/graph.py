@@ -161,3 +161,20 @@ def diagonal_blocks(L, n: int = 3):
     p = L.shape[-1] // n
     k = np.arange(p)
     return jnp.reshape(L, L.shape[:-2] + (p, n, p, n))[..., k, :, k, :]
+
+
+def stacked_quadratic(x, L, block_diagonal: bool | None = None):
+    """x^T L x of the stacked x (p, n) for L (n p, n p), without a dot op (linalg3: under vmap
+    a dot of small operands is a batched dot, slow on XLA's CPU backend).
+
+    With L block diagonal -- known from its values at trace time, else from `block_diagonal`
+    (a design's static flag, derived from L while it was concrete) -- it is
+    sum_k x_k^T L_kk x_k, O(p), the zeros of known blocks skipped; otherwise the full form.
+    One implementation for |z|_L1^2 of Design 1 (3.17) and |z_1|_L^2 of Design 3 (3.148)."""
+    from . import linalg3
+
+    n = np.shape(x)[-1]
+    known = is_block_diagonal(L, n)
+    if known if known is not None else bool(block_diagonal):
+        return jnp.sum(linalg3.quadratic(x, diagonal_blocks(L, n)))
+    return linalg3.quadratic(jnp.reshape(x, np.shape(x)[:-2] + (-1,)), L)

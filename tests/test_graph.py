@@ -204,6 +204,34 @@ def test_edge_list_equals_the_dense_incidence_matrix(tree, seed):
         assert not is_block_diagonal(L1)
 
 
+def test_stacked_quadratic_by_blocks_and_in_full():
+    """x^T L x of stacked 3-vectors: by diagonal blocks when L is known (or flagged) block
+    diagonal, in full otherwise -- the same value each way; a traced L without the flag takes
+    the full form, so an entry outside the blocks still counts (and is differentiated)."""
+    import jax
+
+    from formation_jax.graph import stacked_quadratic
+
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((4, 3))
+    L = np.zeros((12, 12))
+    for k in range(4):
+        A = rng.standard_normal((3, 3))
+        L[3 * k:3 * k + 3, 3 * k:3 * k + 3] = A @ A.T
+    want = x.reshape(-1) @ L @ x.reshape(-1)
+    assert float(stacked_quadratic(x, L)) == pytest.approx(want, rel=1e-13)
+    traced = jax.jit(lambda L, flag: stacked_quadratic(x, L, flag), static_argnums=1)
+    assert float(traced(L, True)) == pytest.approx(want, rel=1e-13)
+    assert float(traced(L, None)) == pytest.approx(want, rel=1e-13)
+    L2 = L.copy()
+    L2[0, 3] = L2[3, 0] = 0.5  # couples the first two stacked vectors
+    want2 = x.reshape(-1) @ L2 @ x.reshape(-1)
+    assert float(stacked_quadratic(x, L2)) == pytest.approx(want2, rel=1e-13)
+    assert float(traced(L2, None)) == pytest.approx(want2, rel=1e-13)
+    grad = jax.grad(lambda L: stacked_quadratic(x, L))(jax.numpy.asarray(L2))
+    assert float(grad[0, 3]) == pytest.approx(x[0, 0] * x[1, 0], rel=1e-13)
+
+
 def test_links_of_rejects_a_matrix_that_is_not_an_incidence_matrix():
     from formation_jax.graph import links_of
 

@@ -203,9 +203,7 @@ class GroupAgreement(Design):
     def link_energy(self, z):
         """|z|_L1^2 = z^T L1 z (3.17) of the stacked z (p, 3): O(p) with a block-diagonal L1
         (sum_k z_k^T L1_k z_k), the full quadratic form otherwise."""
-        if self.l1_block_diagonal():
-            return jnp.sum(linalg3.quadratic(z, graph.diagonal_blocks(self.L1, 3)))
-        return linalg3.quadratic(z.reshape(-1), self.L1)
+        return graph.stacked_quadratic(z, self.L1, self.l1_block_diagonal())
 
     def guidance_terms(self, eta, theta, t, links=None):
         """The guidance layer at once: x0, z, q, the activations, v_s, v_d (3.19) and

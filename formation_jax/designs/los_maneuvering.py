@@ -246,9 +246,7 @@ class LosManeuvering(Design):
         """|z_1|_L^2 = z_1^T L z_1 (3.148) of the stacked z_1 (r, 3): with an L known to be block
         diagonal at trace time, sum_i z_1i^T L_ii z_1i (its zeros skipped, linalg3), else the full
         quadratic form."""
-        if graph.is_block_diagonal(self.L, 3):
-            return jnp.sum(linalg3.quadratic(z1, graph.diagonal_blocks(np.asarray(self.L), 3)))
-        return linalg3.quadratic(z1.reshape(-1), self.L)
+        return graph.stacked_quadratic(z1, self.L)
 
     # ------------------------------------------------------------ backstepping
     def virtual_control(self, zeta, eta, theta, t, xi, links=None):
