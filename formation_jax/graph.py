@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import linalg3
+
 
 class GraphError(ValueError):
     """Raised for a communication graph that violates Assumption 1."""
@@ -171,8 +173,6 @@ def stacked_quadratic(x, L, block_diagonal: bool | None = None):
     (a design's static flag, derived from L while it was concrete) -- it is
     sum_k x_k^T L_kk x_k, O(p), the zeros of known blocks skipped; otherwise the full form.
     One implementation for |z|_L1^2 of Design 1 (3.17) and |z_1|_L^2 of Design 3 (3.148)."""
-    from . import linalg3
-
     n = np.shape(x)[-1]
     known = is_block_diagonal(L, n)
     if known if known is not None else bool(block_diagonal):

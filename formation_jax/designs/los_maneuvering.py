@@ -178,17 +178,13 @@ class LosManeuvering(Design):
 
     # ------------------------------------------------------------ path / LOS
     def path_frame(self, p, theta):
-        """(s, e, psi_d): along- and cross-track errors (3.125) and the path heading (3.124)."""
-        return self._path_frame(p, theta)[:3]
-
-    def _path_frame(self, p, theta):
-        """(s, e, psi_d, |p_d^theta|): `path_frame` and the path's speed norm, from one
-        evaluation of p_d and its tangent. (s, e) = R_2D(psi_d)^T (p - p_d), elementwise."""
-        pd, d = jax.jvp(self.path.position, (theta,), (jnp.ones_like(theta),))
-        psi_d = jnp.arctan2(d[1], d[0])  # (3.3)
+        """(s, e, psi_d): along- and cross-track errors (3.125), (s, e) = R_2D(psi_d)^T (p - p_d)
+        written elementwise, and the path heading (3.124)."""
+        pd = self.path.position(theta)
+        psi_d = self.path.heading(theta)
         c, sn = jnp.cos(psi_d), jnp.sin(psi_d)
         dx, dy = p[0] - pd[0], p[1] - pd[1]
-        return c * dx + sn * dy, -sn * dx + c * dy, psi_d, jnp.sqrt(d[0] ** 2 + d[1] ** 2)
+        return c * dx + sn * dy, -sn * dx + c * dy, psi_d
 
     def psi_los(self, p, theta):
         """psi_los(p, theta) = psi_d(theta) + atan(-e / Delta) (3.128)."""
@@ -218,10 +214,10 @@ class LosManeuvering(Design):
         s1, s2 = self.sigma1(z1_L), self.sigma2(z1_L)
         U = self.U_d(t)
         p = zeta[:2]
-        s, e, _, speed_norm = self._path_frame(p, theta)
+        s, e, _ = self.path_frame(p, theta)
         f_p = jnp.stack([jnp.cos(zeta[2]), jnp.sin(zeta[2])]) * U * s1  # (3.153)
         f_theta = (
-            self.Delta / jnp.sqrt(self.Delta**2 + e**2) * U * s1 / speed_norm + self.mu_theta * s
+            self.Delta / jnp.sqrt(self.Delta**2 + e**2) * U * s1 / self.path.speed_norm(theta) + self.mu_theta * s
         )  # (3.151): mu_theta p_d^theta^T / |p_d^theta| (p - p_d) = mu_theta s
         psi_los, psi_los_rate = jax.jvp(self.psi_los, (p, theta), (f_p, f_theta))
         zt = angle_error(zeta[2], psi_los)  # (3.165), Algorithm 1
@@ -279,18 +275,17 @@ class LosManeuvering(Design):
         """V_3^zeta (3.167), a 3-vector, by autodiff (`backstepping`)."""
         return self.backstepping(zeta, eta, nu, theta, t, self._xi(xi), links)[2]
 
-    def backstepping(self, zeta, eta, nu, theta, t, xi, links=None, along=None):
-        """(alpha (3.158), FrameTerms, V_3^zeta (3.167), delta (3.162)) from one linearization
-        of alpha in (zeta, eta_bar, theta, t, xi).
+    def backstepping(self, zeta, eta, nu, theta, t, xi, links=None):
+        """(alpha (3.158), FrameTerms, V_3^zeta (3.167), rate) from one linearization of alpha
+        in (zeta, eta_bar, theta, t, xi); `rate` is that linearization (a linear function of
+        the five directions, returning those of (alpha, FrameTerms)): delta (3.162) is
+        rate(f_zeta, R nu, f_theta, 1, xi_dot)[0] -- note f_zeta, not zeta_dot: the omega_zeta
+        part of alpha_dot (3.161) is what the gradient law cancels.
 
-        delta: the rate of alpha along (f_zeta, R nu, f_theta, 1, xi_dot), where `along(fr)`
-        gives (eta_dot, xi_dot) from the FrameTerms (the heading filter's rate needs them);
-        note f_zeta, not zeta_dot: the omega_zeta part of alpha_dot (3.161) is what the
-        gradient law cancels. Without `along`, delta is None. V_3^zeta: the gradient of V_3
-        (3.166) through alpha, z_1 and zeta3_tilde, by the transpose of the same
-        linearization (reverse mode: one pass for the three components). Forward mode for
-        the three made the closed loop's Jacobian 2.4x dearer under vmap (benchmarks/
-        RESULTS.md, "Design 3's closed loop written elementwise")."""
+        V_3^zeta: the gradient of V_3 (3.166) through alpha, z_1 and zeta3_tilde, by the
+        transpose of the same linearization (reverse mode: one pass for the three
+        components). Forward mode for the three made the closed loop's Jacobian 2.4x dearer
+        under vmap (benchmarks/RESULTS.md, "Design 3's closed loop written elementwise")."""
         theta, t = jnp.asarray(theta, dtype=zeta.dtype), jnp.asarray(t, dtype=zeta.dtype)
         primals = (zeta, eta, theta, t, xi)
         (alpha, fr), rate = jax.linearize(
@@ -303,11 +298,7 @@ class LosManeuvering(Design):
         d_alpha, d_z1, d_zt = v3_vjp(jnp.ones((), zeta.dtype))
         d_fr = eqx.tree_at(lambda f: (f.z1, f.zeta3_tilde), jax.tree_util.tree_map(jnp.zeros_like, fr), (d_z1, d_zt))
         V3_zeta = jax.linear_transpose(rate, *primals)((d_alpha, d_fr))[0]
-        delta = None
-        if along is not None:
-            eta_dot, xi_dot = along(fr)
-            delta = rate(fr.f_zeta, eta_dot, fr.f_theta, jnp.ones_like(t), xi_dot)[0]
-        return alpha, fr, V3_zeta, delta
+        return alpha, fr, V3_zeta, rate
 
     def heading_filter(self, xi, fr, U):
         """(xi_dot, psi_r) of algorithm (3.188); xi = (psi_c, psi_c_dot, psi_c_ddot) per vessel."""
@@ -342,16 +333,14 @@ class LosManeuvering(Design):
         psi = eta[:, 2]
         eta_dot = rotate(psi, nu)
 
-        def heading_rates(fr):
-            if self.relative_heading:
-                return self.heading_filter(xi, fr, self.U_d(t))
-            return jnp.zeros_like(xi), jnp.zeros((self.r,))
-
         # alpha (3.158), V_3^zeta (3.167) and delta_i (3.162), the rate of alpha along
         # (f_zeta, R nu, f_theta, 1, xi_dot), from one linearization
-        alpha, fr, V3_zeta, delta = self.backstepping(
-            zeta, eta, nu, theta, t, xi, links, along=lambda fr: (eta_dot, heading_rates(fr)[0]))
-        xi_dot, psi_r = heading_rates(fr)
+        alpha, fr, V3_zeta, rate = self.backstepping(zeta, eta, nu, theta, t, xi, links)
+        if self.relative_heading:
+            xi_dot, psi_r = self.heading_filter(xi, fr, self.U_d(t))
+        else:
+            xi_dot, psi_r = jnp.zeros_like(xi), jnp.zeros((self.r,))
+        delta = rate(fr.f_zeta, eta_dot, fr.f_theta, jnp.ones_like(t), xi_dot)[0]
         z2 = nu - alpha
         vs = self.vessels
         tau_cmd = (
