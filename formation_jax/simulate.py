@@ -175,7 +175,7 @@ class RunSummary(eqx.Module):
 
 
 class FlatState:
-    """A state pytree as one contiguous vector for an explicit solver (`integrate`), by
+    """A state pytree as one contiguous vector for an explicit or Rosenbrock solver (`integrate`), by
     `jax.flatten_util.ravel_pytree` (as the Rosenbrock step flattens its state).
 
     diffrax applies every stage combination, error estimate and step selection leaf by
@@ -218,17 +218,18 @@ def integrate(vector_field, y0, ts, settings: SolverSettings, jump_ts, saveat: d
     `solve_many`); `wrap_solver(solver)` adapts the solver to such a state
     (outcomes.states_apart); `adjoint` default RecursiveCheckpointAdjoint (reverse mode).
 
-    flatten (explicit solvers only): the solver steps the state as one vector (`FlatState`);
-    `vector_field`, `norm` and the SaveAt functions still see the structured state, and
-    what is saved (and `sol.ys`) is structured. `solve_many` keeps its scenario-last
-    leaves (flatten=False). Implicit and Rosenbrock solvers step the structured state (the
-    root finder and the LU address the closed loop's part of an augmented state by name)."""
+    flatten (explicit and Rosenbrock solvers, without `wrap_solver`): the solver steps the
+    state as one vector (`FlatState`); `vector_field`, `norm` and the SaveAt functions still
+    see the structured state, and what is saved (and `sol.ys`) is structured. `solve_many`
+    keeps its scenario-last leaves (flatten=False). Kvaerno solvers, and any solver of an
+    augmented state (`wrap_solver`: the root finder and the LU address the closed loop's
+    part of it by name), step the structured state."""
     ts = jnp.asarray(ts, dtype=float)
     t0 = ts[0] if t0 is None else jnp.asarray(t0, dtype=float)
     dt0 = settings.fixed_step if settings.fixed_step is not None else settings.dt0
     solver = settings.make_solver()
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if progress else diffrax.NoProgressMeter()
-    if flatten and wrap_solver is None and settings.solver in EXPLICIT_SOLVERS:
+    if flatten and wrap_solver is None and settings.solver in EXPLICIT_SOLVERS + ROSENBROCK_SOLVERS:
         flat = FlatState(y0)
         field, structured = vector_field, norm
         vector_field = lambda t, x, a: flat.ravel(field(t, flat.unravel(x), a))  # noqa: E731
