@@ -13,6 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .metrics import converge, solver_stats, summarize
+from .metrics.scenario import as_json as scenario_json
+from .metrics.scenario import design_metrics
 from .results import to_dataset, write_netcdf
 from .simulate import Trajectory, failure_reason, observations, signals
 
@@ -53,8 +55,9 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
         sig = signals(scenario.design, traj)
         obs = observations(scenario.design, traj)
     ds = to_dataset(scenario, traj, sig)
-    safety, conv = observed_metrics(scenario, traj.ts, obs)
+    safety, conv, per_design = observed_metrics(scenario, traj.ts, obs, {**traj.ys, **sig})
     m = scenario.module.metrics(scenario, ds, conv)
+    m.update(per_design)
     m.update(conv)
     m.update(safety)
     m.update(outcome.as_dict())
@@ -63,26 +66,31 @@ def run(scenario, progress: bool = False, check: bool = True) -> RunResult:
     return RunResult(ds, m, traj)
 
 
-def _observed(ts, obs, faults, safety_distance, coordination_threshold, path_threshold):
-    return (summarize(ts, obs, faults, safety_distance, coordination_threshold),
-            converge(ts, obs, coordination_threshold, path_threshold))
+def _observed(ts, obs, faults, safety_distance, coordination_threshold, path_threshold, report):
+    safety = summarize(ts, obs, faults, safety_distance, coordination_threshold)
+    conv = converge(ts, obs, coordination_threshold, path_threshold)
+    extra = {} if report is None else design_metrics(*report[:3], ts, report[3], conv)
+    return safety, conv, extra
 
 
-# metrics.summarize and metrics.converge as one compiled call (persistently cached) rather
-# than ~50 eager operations, each traced and lowered again in every process
+# metrics.summarize, metrics.converge and the per-design metrics as one compiled call
+# (persistently cached) rather than many eager operations, each traced and lowered again
+# in every process
 _observed_jit = eqx.filter_jit(_observed)
 
 
-def observed_metrics(scenario, ts, obs) -> tuple[dict, dict]:
-    """(metrics.SafetySummary, metrics.Convergence) of a single run from its Observation
-    series, as dicts, by the same code a batch runs inside its solve, with the thresholds
-    of the config's [report]."""
+def observed_metrics(scenario, ts, obs, series=None) -> tuple[dict, dict, dict]:
+    """(metrics.SafetySummary, metrics.Convergence, the per-design metrics) of a single run
+    from its Observation series and, for the per-design ones, its states and signals at ts
+    (`series`; {} without), as dicts, by the same code a batch runs inside its solve, with
+    the thresholds of the config's [report]."""
     opts = scenario.options
-    s, c = _observed_jit(jnp.asarray(ts, float), obs, scenario.design.faults,
-                         jnp.asarray(opts.get("safety_distance", 10.0), float),
-                         jnp.asarray(opts["coordination_threshold"], float),
-                         jnp.asarray(opts.get("path_threshold", 1.0), float))
-    return s.as_dict(), c.as_dict()
+    report = None if series is None else (scenario.design_name, scenario.design, opts, series)
+    s, c, d = _observed_jit(jnp.asarray(ts, float), obs, scenario.design.faults,
+                            jnp.asarray(opts.get("safety_distance", 10.0), float),
+                            jnp.asarray(opts["coordination_threshold"], float),
+                            jnp.asarray(opts.get("path_threshold", 1.0), float), report)
+    return s.as_dict(), c.as_dict(), scenario_json(d)
 
 
 def safety_metrics(scenario, ts, obs) -> dict:

@@ -172,6 +172,8 @@ class RunSummary(eqx.Module):
     summary: SafetySummary
     outcomes: Outcomes
     convergence: Convergence
+    # the per-design metrics (metrics.scenario): {name: array}; empty without `report`
+    design_metrics: dict = eqx.field(default_factory=dict)
 
 
 class FlatState:
@@ -266,15 +268,19 @@ def solve(design, y0, ts, settings: SolverSettings = SolverSettings(), t0=None, 
 
 
 def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), safety_distance=10.0,
-                  coordination_threshold=0.1, window=None, healthy_of=None, path_threshold=1.0) -> RunSummary:
+                  coordination_threshold=0.1, window=None, healthy_of=None, path_threshold=1.0,
+                  report=None) -> RunSummary:
     """Integrate and keep only the metrics (metrics.SafetySummary, metrics.Outcomes, metrics.Convergence) and
     the final state: the states at `ts` are saved during the solve and the closed loop's
     Observation is evaluated on them afterwards inside the same compiled call, and the
     outcome integrals are accumulated as extra states (outcomes.solve_observed); only the
     metrics and the final state leave the call. `window` (a metrics.FaultWindow; default the design's own) says where the
     after-fault metrics start; `healthy_of`: the faulty design whose window a healthy twin
-    is measured over. Pure: vmap it over scenarios (experiments.batch)."""
+    is measured over. `report`: (design name, the scenario's [report] options as a dict)
+    adds the per-design metrics (metrics.scenario), from the same saved states. Pure: vmap
+    it over scenarios (experiments.batch)."""
     from .metrics import converge, fault_window, summarize
+    from .metrics import scenario as per_design
     from .outcomes import solve_observed
 
     ts = jnp.asarray(ts, dtype=float)
@@ -283,6 +289,11 @@ def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), s
         window = fault_window(healthy_of.faults)
     outcomes, obs, final, sol = solve_observed(design, y0, ts, settings, window_faults=window_faults)
     ok = outcomes.success & all_finite(final) & all_finite(obs.min_distance)
+    conv = converge(ts, obs, coordination_threshold, path_threshold)
+    extra = {}
+    if report is not None:
+        name, options = report
+        extra = per_design.design_metrics(name, design, options, ts, per_design.series(design, ts, sol.ys[0]), conv)
     return RunSummary(
         success=ok,
         result=sol.result,
@@ -292,7 +303,8 @@ def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), s
         final_state=final,
         summary=summarize(ts, obs, design.faults, safety_distance, coordination_threshold, window),
         outcomes=outcomes,
-        convergence=converge(ts, obs, coordination_threshold, path_threshold),
+        convergence=conv,
+        design_metrics=extra,
     )
 
 

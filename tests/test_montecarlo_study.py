@@ -50,10 +50,40 @@ AFTER_FAULT = ("fault_start", "min_distance_after_fault", "min_distance_after_fa
                "recoordination_time")
 
 
-def assert_row_equals_run(ds, i, m):
-    """Every metric column of a study or sweep table (row i) equals the single run's metrics.json."""
-    row = metric_table.from_metrics(m)
-    assert set(row) == set(metric_table.columns())
+def study_scenario():
+    """The scenario of the study's config (its structure: the per-design columns)."""
+    from formation_jax.cases import build_scenario
+
+    cfg = study_config()
+    cfg.pop("montecarlo")
+    return build_scenario(cfg, dumps(cfg))
+
+
+def assert_row_equals_run(ds, i, m, sc=None):
+    """Every metric column of a study or sweep table (row i) equals the single run's
+    metrics.json, the per-design metrics (metrics.scenario) included; what metrics.json
+    holds besides is the NumPy report (fault-case metrics), the thesis names of the
+    convergence metrics and the solver's statistics."""
+    from formation_jax.metrics import scenario as per_design
+
+    sc = sc or study_scenario()
+    row = metric_table.from_metrics(m, sc)
+    assert set(row) == set(metric_table.columns(scenario=sc))
+    assert {"surge_final_1", "surge_final_3", "max_abs_sway_2", "theta_rate_error_final", "U_d_final",
+            "z_pos_inf_initial", "path_speed_mean_window"} <= set(per_design.column_names(sc))
+    from formation_jax.metrics.convergence import DESIGN_NAMES
+    from formation_jax.metrics.report import fault_events
+
+    assert fault_events(sc.design.faults)["blackout"]  # so that the report-only keys below are the blackout's
+    report_only = {"after_s", "solved_until_s", "solved_to_end", "z_inf_max_after", "z_inf_max_after_time_s", "z_inf_end",
+                   "q_inf_max_after", "q_inf_max_after_time_s", "q_inf_end", "formation_speed_mean_after", "U_d_end",
+                   "failed_vessels", "failed_at_s", "failed_position_at_fault", "failed_east_at_fault", "failed_drift",
+                   "failed_course_range_deg", "failed_inverse_surge_slope", "failed_inverse_surge_slope_model",
+                   "spacing_error_max_after", "spacing_error_end", "spacing_pairs", "relative_heading_error_max_after",
+                   "relative_heading_error_end", "path_following_at_fault", "path_following_min_after",
+                   "window_s", "solver", *DESIGN_NAMES["design1"]}
+    in_table = set(metric_table.KEYS) | set(per_design.metric_names(sc))
+    assert set(m) - in_table <= report_only, set(m) - in_table - report_only
     for c, v in row.items():
         got = float(ds[c].values[i])
         assert got == pytest.approx(v, rel=1e-6, abs=1e-9, nan_ok=True), c
@@ -120,7 +150,7 @@ def test_table_columns_and_values(reference):
               "gains.potential.a", "min_distance", "min_distance_time", "min_distance_pair_1", "collision",
               "peak_formation_error_after_fault", "peak_path_error_after_fault", "recoordination_time",
               "control_energy", "time_at_limit", "success", "num_steps", "num_rejected_steps", "reason",
-              *metric_table.columns()):
+              "surge_final_1", "max_abs_sway_3", *metric_table.columns(scenario=study_scenario())):
         assert c in ds, c
     assert ds["success"].values.all() and (ds["reason"].values == "").all()
     assert set(ds["faults[1].vessels"].values) <= {"[1]", "[2]", "[3]", "[]"}
@@ -243,9 +273,10 @@ def test_two_devices_give_the_same_table(reference, tmp_path):
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.strip().endswith("2")
-    # every float column to 1e-12 relative (measured: only control_energy differed, in its
-    # last bits; the sharded block is a separately compiled program)
-    assert_same_table(load_nc(tmp_path / "out" / "scenarios.nc"), ref, rtol=1e-12)
+    # every float column to 1e-11 relative (measured: control_energy differed in its last
+    # bits, and since the per-design columns, max_abs_sway_2 of one scenario by 1.2e-12; the
+    # sharded block is a separately compiled program)
+    assert_same_table(load_nc(tmp_path / "out" / "scenarios.nc"), ref, rtol=1e-11)
 
 
 def free_port():
@@ -451,7 +482,7 @@ def test_sweep_grid_point_equals_the_single_run(reference, tmp_path, capsys):
     single.pop("montecarlo")
     m = run(build_scenario(single, dumps(single))).metrics
     assert_row_equals_run(load_nc(out / "sweep.nc"), 2, m)
-    for k in metric_table.columns():  # the CSV holds the same numbers (NaN: an empty cell)
+    for k in metric_table.columns(scenario=study_scenario()):  # the CSV holds the same numbers (NaN: an empty cell)
         assert row[k] == pytest.approx(float(load_nc(out / "sweep.nc")[k].values[2]), rel=1e-15, nan_ok=True), k
     # the neighbouring grid points differ by much more than that
     assert abs(df.iloc[0]["peak_formation_error_after_fault"] - m["peak_formation_error_after_fault"]) > 1e-2 * m["peak_formation_error_after_fault"]

@@ -162,43 +162,31 @@ def build(sec: C.Section, text: str = "") -> Scenario:
 
 # ------------------------------------------------------------------ metrics
 def guidance_metrics(sc: Scenario, ds, conv: dict, formation=None) -> dict:
-    """Metrics of the group-agreement guidance layer, shared by Designs 1 and 2:
-    final/max |z|_inf and |q|_inf, coordination and path-convergence times and |q|_inf then
-    (the thesis's names for the convergence metrics `conv`, metrics.convergence: the same
-    numbers), |theta_dot - v_s| at the end, final surge speeds, max sway; and the
-    fault-case metrics of the run's faults (metrics.fault_case_metrics). `formation`:
-    the schedule l_i(t) (default the design's; Design 2 passes its guidance system's)."""
+    """The NumPy report metrics of the group-agreement guidance layer, shared by Designs 1
+    and 2: the fault-case metrics of the run's faults (metrics.fault_case_metrics) and the
+    thesis's names for the convergence metrics `conv` (metrics.convergence: the same
+    numbers). The per-design metrics (final surge speeds, max sway, ...) are
+    metrics.scenario's, which a study's table carries too. `formation`: the schedule l_i(t)
+    (default the design's; Design 2 passes its guidance system's)."""
     from .. import metrics as M
     from ..metrics.convergence import report_names
 
     t = ds.time.values
     zinf = M.inf_norm(ds.z.values, (1, 2))
     qinf = M.inf_norm(ds.q.values, 1)
-    terr = np.abs(ds.theta_dot.values - ds.v_s.values)
     faults = M.fault_case_metrics(
         ds, sc.design.faults, {"z_inf": zinf, "q_inf": qinf}, formation_speed=ds.path_speed.values,
         path_following=ds.sigma2.values * ds.beta.values, formation_l=M.schedule_history(sc.design.formation if formation is None else formation, t),
         vessels=sc.design.vessels, after=sc.options.get("after"),
     )
-    return faults | report_names(sc.design_name, conv) | {
-        "theta_rate_error_final": float(terr[-1]),
-        "surge_final": ds.nu.values[-1, :, 0].tolist(),
-        "U_d_final": float(ds.U_d.values[-1]),
-        "max_abs_sway": np.max(np.abs(ds.nu.values[:, :, 1]), axis=0).tolist(),
-    }
+    return faults | report_names(sc.design_name, conv)
 
 
 def metrics(sc: Scenario, ds, conv: dict) -> dict:
-    """Documented scalar metrics (README, 'Output format'); `conv`: the run's convergence metrics."""
-    from .. import metrics as M
-
-    t = ds.time.values
-    w0, w1 = sc.options.get("window", [100.0, 300.0])
-    win = (t >= w0) & (t <= w1)
+    """The NumPy report metrics of metrics.json (README, 'Output format'; the per-design ones
+    are metrics.scenario's); `conv`: the run's convergence metrics."""
     out = guidance_metrics(sc, ds, conv)
-    out["z_pos_inf_initial"] = float(M.inf_norm(ds.z.values[:1, :, :2], (1, 2))[0])
-    out["path_speed_mean_window"] = float(np.mean(np.abs(ds.path_speed.values[win]))) if win.any() else float("nan")
-    out["window_s"] = [w0, w1]
+    out["window_s"] = list(sc.options.get("window", [100.0, 300.0]))
     return out
 
 

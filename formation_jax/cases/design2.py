@@ -151,38 +151,11 @@ def build(sec: C.Section, text: str = "") -> Scenario:
 
 # ------------------------------------------------------------------ metrics
 def metrics(sc: Scenario, ds, conv: dict) -> dict:
-    """Documented scalar metrics (README, 'Output format'); `conv`: the run's convergence metrics."""
-    from .. import metrics as M
-
-    t = ds.time.values
-    s1 = M.inf_norm(ds.s1.values, 2)  # (T, r)
-    bt = M.inf_norm(ds.b_tilde.values, 2)  # (T, r)
-    b = np.asarray(sc.design.disturbance)
+    """The NumPy report metrics of metrics.json (README, 'Output format'; the per-design ones,
+    tracking and estimation errors included, are metrics.scenario's); `conv`: the run's
+    convergence metrics."""
     out = guidance_metrics(sc, ds, conv, formation=sc.design.guidance.formation)
-    surge, U = out["surge_final"], out["U_d_final"]
-    out.update({
-        "s1_inf_final": float(s1[-1].max()),
-        "s1_inf_final_per_vessel": s1[-1].tolist(),
-        "s1_inf_max_per_vessel": s1.max(axis=0).tolist(),
-        "b_tilde_inf_final": float(bt[-1].max()),
-        "b_tilde_inf_final_per_vessel": bt[-1].tolist(),
-        "b_tilde_relative_final": float(bt[-1].max() / max(np.abs(b).max(), 1e-300)) if np.any(b) else float("nan"),
-        "b_hat_final": ds.b_hat.values[-1].tolist(),
-        "b_true": b.tolist(),
-        "tracking_time_s": M.settling_time(t, s1.max(axis=1), sc.options["tracking_threshold"]),
-        "surge2_error_final": float(abs(surge[min(1, len(surge) - 1)] - U)),
-        "max_abs_tau": np.max(np.abs(ds.tau.values), axis=(0, 1)).tolist(),
-        "lyapunov_initial": float(ds.lyapunov.values[0]),
-        "lyapunov_final": float(ds.lyapunov.values[-1]),
-        "lyapunov_max_increase": float(np.max(np.diff(ds.lyapunov.values), initial=0.0)),
-    })
-    if np.isfinite(out.get("after_s", np.nan)):
-        # tracking errors and bias-estimate errors after the fault: the estimator wind-up of Sec. 4.2.2.1
-        n = M.finite_length(ds)
-        w = t[:n] >= out["after_s"]
-        if w.any():
-            out["s1_inf_max_after_per_vessel"] = s1[:n][w].max(axis=0).tolist()
-            out["b_tilde_inf_max_after_per_vessel"] = bt[:n][w].max(axis=0).tolist()
+    out["b_true"] = np.asarray(sc.design.disturbance).tolist()
     return out
 
 
@@ -191,7 +164,7 @@ def summary_rows(sc: Scenario, m: dict) -> list[tuple]:
     from ..summary import fault_rows, threshold_rows
 
     rows = threshold_rows(sc, m) + fault_rows(sc, m, NOTES.get(sc.case))
-    if "b_tilde_inf_max_after_per_vessel" in m:
+    if np.all(np.isfinite(m["b_tilde_inf_max_after_per_vessel"])):
         frozen = m.get("frozen_vessels", [])
         what = (f"estimator of vessel(s) {', '.join(map(str, frozen))} frozen at {m['frozen_at_s']:g} s" if frozen
                 else "estimators on")

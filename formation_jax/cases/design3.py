@@ -185,9 +185,11 @@ def build(sec: C.Section, text: str = "") -> Scenario:
 
 # ------------------------------------------------------------------ metrics
 def metrics(sc: Scenario, ds, conv: dict) -> dict:
-    """Documented scalar metrics (README, 'Output format'); `conv`: the run's convergence
-    metrics (metrics.convergence), whose z1_inf_initial, z1_inf_final and coordination_time_s
-    are the thesis's names for formation_error_initial, formation_error_final, coordination_time."""
+    """The NumPy report metrics of metrics.json (README, 'Output format'; the per-design ones,
+    the end-window maxima and the frame's start and turn, are metrics.scenario's): the
+    fault-case metrics and the thesis's names for the convergence metrics `conv`
+    (metrics.convergence): z1_inf_initial, z1_inf_final and coordination_time_s are
+    formation_error_initial, formation_error_final, coordination_time."""
     from .. import metrics as M
     from ..metrics.convergence import report_names
 
@@ -196,64 +198,16 @@ def metrics(sc: Scenario, ds, conv: dict) -> dict:
     zt = np.abs(ds.zeta3_tilde.values)
     e = np.abs(ds.cross_track.values)
     s = np.abs(ds.along_track.values)
-    s1 = ds.sigma1.values
-    thr = sc.options["coordination_threshold"]
-    t_coord = conv["coordination_time"]
-    unc = z1inf >= thr
-    after = t >= (t_coord + sc.options["settle_margin"]) if np.isfinite(t_coord) else np.zeros_like(t, bool)
     fv = ds.frame_velocity.values
-    # the errors settle to a floor that oscillates with the path (set by the integration
-    # tolerance, docs/design3_stiffness.md): report the max over the last end_window s too
-    end = t >= t[-1] - sc.options["end_window"]
-    t_move = M.first_time_below(t, -s1, -0.5)  # sigma_1 >= 0.5: F moves at U_d/2
     l = np.array(M.schedule_history(sc.design.formation, t))  # a writable copy
     if "psi_c" in ds:  # relative headings from algorithm (3.188): the filter states
         l[:, :, 2] = ds.psi_c.values[:, :, 0]
     faults = M.fault_case_metrics(
         ds, sc.design.faults, {"z1_inf": z1inf, "zeta3_tilde": zt, "along_track": s, "cross_track": e},
-        formation_speed=fv[:, 0], path_following=s1, formation_l=l, vessels=sc.design.vessels,
+        formation_speed=fv[:, 0], path_following=ds.sigma1.values, formation_l=l, vessels=sc.design.vessels,
         after=sc.options.get("after"),
     )
-    return faults | report_names(sc.design_name, conv) | {
-        "z1_inf_end_max": float(z1inf[end].max()),
-        "zeta3_tilde_end_max": float(zt[end].max()),
-        "cross_track_end_max": float(e[end].max()),
-        "along_track_end_max": float(s[end].max()),
-        "end_window_s": float(sc.options["end_window"]),
-        "zeta3_tilde_final": float(zt[-1]),
-        "cross_track_final": float(e[-1]),
-        "along_track_final": float(s[-1]),
-        "sigma1_max_while_uncoordinated": float(s1[unc].max()) if unc.any() else 0.0,
-        # distance F is driven by its nominal motion U_d sigma_1 (3.153) before |z1|_inf < threshold
-        "frame_travel_before_coordination_m": _travel(t, ds.U_d.values * s1, t_coord),
-        "frame_start_time_s": t_move,
-        "zeta3_tilde_at_coordination": float(np.interp(t_coord, t, zt)) if np.isfinite(t_coord) else float("nan"),
-        "max_abs_sway_after_coordination": float(np.max(np.abs(ds.nu.values[after, :, 1]))) if after.any() else float("nan"),
-        "max_abs_sway": np.max(np.abs(ds.nu.values[:, :, 1]), axis=0).tolist(),
-        "frame_surge_final": float(fv[-1, 0]),
-        "frame_sway_max_abs_after_coordination": float(np.max(np.abs(fv[after, 1]))) if after.any() else float("nan"),
-        "U_d_final": float(ds.U_d.values[-1]),
-        # turns before F starts along the path (sigma_1 >= 0.5): the swap of Sec. 4.2.3 (pi)
-        "frame_turn_rad": _turn(t, ds.zeta.values[:, 2], t_move),
-        "vessel_turn_rad": _turn(t, ds.eta.values[:, :, 2], t_move).tolist(),
-    }
-
-
-def _turn(t, angle, t_end):
-    """angle(t_end) - angle(0) of an unwrapped angle (F's zeta_3 or the vessels' psi_i);
-    t_end: the time F starts moving (the last output time if it never does)."""
-    k = int(np.argmin(np.abs(t - t_end))) if np.isfinite(t_end) else len(t) - 1
-    return np.asarray(angle[k] - angle[0]) if np.ndim(angle) > 1 else float(angle[k] - angle[0])
-
-
-def _travel(t, speed, t_end):
-    if not np.isfinite(t_end):
-        t_end = t[-1]
-    k = t <= t_end
-    if k.sum() < 2:
-        return 0.0
-    tt, vv = t[k], speed[k]
-    return float(np.sum(0.5 * (vv[1:] + vv[:-1]) * np.diff(tt)))
+    return faults | report_names(sc.design_name, conv) | {"end_window_s": float(sc.options["end_window"])}
 
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:

@@ -97,21 +97,38 @@ class StudySummary(eqx.Module):
     coordination_threshold: float = eqx.field(static=True, default=0.1)
     healthy: bool = eqx.field(static=True, default=False)
     path_threshold: float = eqx.field(static=True, default=1.0)
+    # the per-design metrics (metrics.scenario) of this design name with the scenario's
+    # [report] options (as sorted (key, value) pairs, lists as tuples); None: none
+    design_name: str | None = eqx.field(static=True, default=None)
+    report_options: tuple = eqx.field(static=True, default=())
+
+    @classmethod
+    def of(cls, scenario, healthy: bool = False) -> "StudySummary":
+        """The summary of a study or sweep of `scenario`'s structure, with its [report] options."""
+        opts = scenario.options
+        frozen = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in opts.items()))
+        return cls(float(opts.get("coordination_threshold", 0.1)), healthy=bool(healthy),
+                   path_threshold=float(opts.get("path_threshold", 1.0)), design_name=scenario.design_name,
+                   report_options=frozen)
+
+    def _summary(self, design, y0, ts, settings, safety_distance, healthy_of=None):
+        from ..simulate import solve_summary
+
+        report = None if self.design_name is None else (self.design_name, dict(self.report_options))
+        return solve_summary(design, y0, ts, settings, safety_distance=safety_distance,
+                             coordination_threshold=self.coordination_threshold, path_threshold=self.path_threshold,
+                             healthy_of=healthy_of, report=report)
 
     def __call__(self, design, y0, ts, settings, safety_distance):
         from ..metrics import table
-        from ..simulate import solve_summary
 
-        rs = solve_summary(design, y0, ts, settings, safety_distance=safety_distance,
-                           coordination_threshold=self.coordination_threshold, path_threshold=self.path_threshold)
-        m = table.row(rs.summary, rs.outcomes, rs.convergence)
+        rs = self._summary(design, y0, ts, settings, safety_distance)
+        m = table.row(rs.summary, rs.outcomes, rs.convergence, rs.design_metrics)
         ok = rs.success
         if self.healthy:
-            hs = solve_summary(without_faults(design), y0, ts, settings, safety_distance=safety_distance,
-                               coordination_threshold=self.coordination_threshold, healthy_of=design,
-                               path_threshold=self.path_threshold)
-            m = table.with_healthy(m, {k: jnp.where(hs.success, v, jnp.nan)
-                                       for k, v in table.row(hs.summary, hs.outcomes, hs.convergence).items()})
+            hs = self._summary(without_faults(design), y0, ts, settings, safety_distance, healthy_of=design)
+            m = table.with_healthy(m, {k: jnp.where(hs.success, v, jnp.nan) for k, v in
+                                       table.row(hs.summary, hs.outcomes, hs.convergence, hs.design_metrics).items()})
         return {"success": ok, "result_code": rs.result_code, "num_steps": rs.num_steps,
                 "num_rejected_steps": rs.num_rejected_steps, "metrics": m, "final": rs.final_state}
 

@@ -248,9 +248,7 @@ def study_constants(base: Base):
 
 
 def engine_for(base: Base, width: int, safety_distance: float, devices=None, healthy: bool = False) -> Engine:
-    opts = base.scenario.options
-    summary = StudySummary(float(opts.get("coordination_threshold", 0.1)), healthy=bool(healthy),
-                           path_threshold=float(opts.get("path_threshold", 1.0)))
+    summary = StudySummary.of(base.scenario, healthy)
     return Engine(base.scenario.ts, base.scenario.settings, width=width, devices=devices, summary=summary,
                   safety_distance=safety_distance, constants=study_constants(base))
 

@@ -91,7 +91,7 @@ def prepare(config, n=None, *, seed=None, overrides=(), worst=None, worst_metric
     if worst_figures is not None:
         study = replace(study, worst_figures=bool(worst_figures))
     base = check_study(cfg, study, text)
-    names = metric_table.columns(study.compare_healthy)
+    names = metric_table.columns(study.compare_healthy, base.scenario)
     if study.worst_metric not in names:
         raise ConfigError(f"montecarlo.worst_metric = {study.worst_metric!r} is not a metric; expected one of {', '.join(names)}")
     return cfg, study, base
@@ -135,7 +135,7 @@ def montecarlo(config, n=None, out=None, *, chunk=None, seed=None, overrides=(),
     ds = to_dataset(table, attrs={
         "kind": "montecarlo", "design": base.scenario.design_name, "case": base.scenario.case, "n": study.n,
         "seed": study.seed, "safety_distance": study.safety_distance, "width": study.width,
-        "parameters": json.dumps(study.columns), "metrics": json.dumps(metric_table.columns(study.compare_healthy)),
+        "parameters": json.dumps(study.columns), "metrics": json.dumps(metric_table.columns(study.compare_healthy, base.scenario)),
     })
     rare_doc = None
     if study.rare is not None:

@@ -109,7 +109,7 @@ def sweep(config, grid, out=None, *, metric="min_distance", overrides=(), device
         compare_healthy = mc.get("compare_healthy", False)
         if not isinstance(compare_healthy, bool):
             raise ConfigError(f"montecarlo.compare_healthy = {compare_healthy!r} must be true or false")
-    names = metric_table.columns(compare_healthy)
+    names = metric_table.columns(compare_healthy, base.scenario)
     if metric not in names:
         raise ConfigError(f"--metric {metric!r} is not a metric; expected one of {', '.join(names)}")
     sd = float(safety_distance if safety_distance is not None else mc.get("safety_distance", 0.0))

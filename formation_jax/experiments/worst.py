@@ -418,7 +418,7 @@ def _draw_slope(c, draw, K) -> float:
     return 2.0 * K * c.b
 
 
-def check_metric(metric: str, healthy: bool = False) -> None:
-    names = metric_table.columns(healthy)
+def check_metric(metric: str, healthy: bool = False, scenario=None) -> None:
+    names = metric_table.columns(healthy, scenario)
     if metric not in names:
         raise ConfigError(f"--metric {metric!r} is not a metric of a study table; expected one of {', '.join(names)}")

@@ -59,12 +59,12 @@ def prepare(config, metric, budget, *, seed=None, sigmas=SIGMAS, overrides=()):
         raise ConfigError(f"--budget {budget!r} must be a positive whole number of solves, e.g. 1000")
     cfg, text = load(config, overrides)
     study = parse_study(cfg, seed=seed)
-    check_metric(metric, study.compare_healthy)
     space = Space.of(cfg, study, sigmas)
     if space.d == 0:
         raise ConfigError("the [montecarlo] section varies nothing continuous (only choices or values that cannot vary); "
                           "the worst case of a finite set of choices is a Monte Carlo study or a sweep over them")
     base = check_study(cfg, study, text)
+    check_metric(metric, study.compare_healthy, base.scenario)
     return cfg, study, space, base
 
 

@@ -8,16 +8,23 @@
               saved during the solve; pure JAX, in a batch as in a single run
     smooth    Outcomes: differentiable metrics (energies by quadrature of the solve,
               power-mean peaks); the solve that accumulates them is outcomes.py
-    report    NumPy report metrics of a single run on its Dataset (per design, Ch. 4 cases)
     convergence  Convergence / converge: initial, final and largest formation and path
               errors, coordination and path-convergence times, from the same Observation
               series; pure JAX, in a batch as in a single run
-    table     the columns of a study or sweep table: every safety, outcome and convergence metric
+    scenario  the per-design metrics (final surge speeds, largest sway, Design 2's tracking
+              and estimation errors, Design 3's end-window maxima and the frame's start
+              and turn): pure JAX over the states and signals at the output times, in a
+              batch (from the states it saved) as in a single run
+    report    NumPy report metrics of a single run on its Dataset: the fault-case metrics
+              of the thesis's Ch. 4 (drift samples, spacing errors, ...)
+    table     the columns of a study or sweep table: every safety, outcome, convergence
+              and per-design metric
 
-A single run's metrics.json holds all of them; a study's table holds safety, smooth and
-convergence, the same numbers for the same scenario. The rest of metrics.json (report) is
-not in a table yet: lists per vessel, the fault cases' drift samples, Design 2's tracking
-and estimation errors, Design 3's end-window maxima.
+A single run's metrics.json holds all of them; a study's or sweep's table holds safety,
+smooth, convergence and per-design metrics, the same numbers for the same scenario (a
+per-vessel vector NAME as NAME_1, ..., NAME_r). The fault-case metrics (report) are not in
+a table: they describe one case's failure (which vessel drifts where, sampled at set
+times, its course range, a fitted decay rate) rather than a number per scenario.
 """
 
 from .convergence import NAMES as CONVERGENCE_NAMES  # noqa: F401

@@ -1,21 +1,30 @@
 """The metrics a study or sweep table carries: every safety metric (safety.py), every
-outcome metric (smooth.py) and every convergence metric (convergence.py) of a scenario,
-the same numbers a single run writes into metrics.json; with a healthy twin also each metric of the same scenario without its
-faults (NAME_healthy, measured over the faulty scenario's window) and the difference
-NAME_vs_healthy = NAME - NAME_healthy (positive: larger than healthy).
+outcome metric (smooth.py), every convergence metric (convergence.py) and, given the
+scenario, every per-design metric (scenario.py) of a scenario, the same numbers a single
+run writes into metrics.json; with a healthy twin also each metric of the same scenario
+without its faults (NAME_healthy, measured over the faulty scenario's window) and the
+difference NAME_vs_healthy = NAME - NAME_healthy (positive: larger than healthy).
 
-    columns()              the metric columns (pairs as NAME_1, NAME_2)
-    row(safety, outcomes, convergence)  {column: float scalar} (pure JAX, inside the vmapped solve)
-    from_metrics(m)        the same columns from a run's metrics.json dict
+    columns(healthy, scenario)   the metric columns (pairs as NAME_1, NAME_2; a per-vessel
+                                 vector as NAME_1, ..., NAME_r)
+    row(safety, outcomes, convergence, design_metrics)  {column: float scalar} (pure JAX,
+                                 inside the vmapped solve)
+    from_metrics(m, scenario)    the same columns from a run's metrics.json dict
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
+from . import scenario as per_design
 from .convergence import NAMES as CONVERGENCE
 from .safety import BOOLEAN, PAIRS, SUMMARY_FIELDS
 from .smooth import NAMES
+
+# the metrics.json keys of the safety, outcome and convergence families (every scenario's columns)
+KEYS = tuple(SUMMARY_FIELDS) + tuple(NAMES) + tuple(CONVERGENCE)
 
 # not compared with a healthy twin: where, when and which pair is no "how much worse"
 NOT_RELATIVE = ("fault_start", "min_distance_time", "min_distance_after_fault_time") + tuple(
@@ -23,19 +32,22 @@ NOT_RELATIVE = ("fault_start", "min_distance_time", "min_distance_after_fault_ti
 SMALLER_IS_WORSE = ("min_distance", "min_distance_after_fault", "min_distance_smooth", "min_distance_after_fault_smooth")
 
 
-def columns(healthy: bool = False) -> list[str]:
+def columns(healthy: bool = False, scenario=None) -> list[str]:
     out = []
     for name in SUMMARY_FIELDS:
         out += [f"{name}_1", f"{name}_2"] if name in PAIRS else [name]
     out += list(NAMES) + list(CONVERGENCE)
+    if scenario is not None:
+        out += per_design.column_names(scenario)
     if healthy:
         rel = [c for c in out if c not in NOT_RELATIVE]
         out += [f"{c}_healthy" for c in rel] + [f"{c}_vs_healthy" for c in rel]
     return out
 
 
-def row(safety, outcomes, convergence) -> dict:
-    return {**safety.columns(), **outcomes.columns(), **convergence.columns()}
+def row(safety, outcomes, convergence, design_metrics=None) -> dict:
+    return {**safety.columns(), **outcomes.columns(), **convergence.columns(),
+            **per_design.columns(design_metrics or {})}
 
 
 def with_healthy(row_faulty: dict, row_healthy: dict) -> dict:
@@ -54,8 +66,9 @@ def smaller_is_worse(column: str) -> bool:
     return base in SMALLER_IS_WORSE
 
 
-def from_metrics(m: dict) -> dict:
-    """{column: float} of a metrics.json dict (booleans 0/1, pairs split, NaN kept)."""
+def from_metrics(m: dict, scenario=None) -> dict:
+    """{column: float} of a metrics.json dict (booleans 0/1, pairs split, NaN kept); with
+    `scenario`, its per-design metrics too."""
     out = {}
     for name in SUMMARY_FIELDS:
         v = m[name]
@@ -66,6 +79,9 @@ def from_metrics(m: dict) -> dict:
         else:
             out[name] = float(v)
     out.update({k: float(m[k]) for k in NAMES + CONVERGENCE})
+    if scenario is not None:
+        names = per_design.metric_names(scenario)
+        out.update({k: float(v) for k, v in per_design.columns({k: np.asarray(m[k], float) for k in names}).items()})
     return out
 
 

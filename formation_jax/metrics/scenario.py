@@ -1,0 +1,247 @@
+"""The per-design metrics of one scenario (pure JAX, one implementation for a run's
+metrics.json and a study's or sweep's table).
+
+They are reductions of the states and the closed loop's signals (`design.evaluate`) at the
+output times ts: a single run computes them on its saved trajectory (pipeline.run), a
+study or a sweep inside its vmapped solve on the states it saved at the same times
+(simulate.solve_summary). Definitions (the per-design rows of the README's "Output
+format"; t the output times, x[-1] the value at the last one):
+
+Designs 1 and 2 (the group-agreement guidance layer, (3.50)-(3.60)):
+    theta_rate_error_final   |theta_dot - v_s| at the end
+    surge_final              u_i at the end, per vessel [m/s]
+    U_d_final                U_d at the end [m/s]
+    max_abs_sway             max over t of |v_i|, per vessel [m/s]
+Design 1:
+    z_pos_inf_initial        max |z| over the links' north and east entries at ts[0] [m]
+    path_speed_mean_window   mean |p_d^theta theta_dot| over the report window [m/s] (NaN if
+                             no output time falls in it)
+Design 2 (s_1 = nu - nu_r (3.98), b_tilde = b - b_hat; |.| the inf-norm over the 3 DOF):
+    s1_inf_final, s1_inf_final_per_vessel, s1_inf_max_per_vessel, b_tilde_inf_final,
+    b_tilde_inf_final_per_vessel, b_tilde_relative_final (|b_tilde|/|b|; NaN if b = 0),
+    b_hat_final (r, 3), tracking_time_s (the settling time of max_i |s_1i| below
+    tracking_threshold, metrics.safety.settle_time_after), surge2_error_final (|u_2 - U_d|
+    at the end), max_abs_tau (3,), lyapunov_initial, lyapunov_final,
+    lyapunov_max_increase (the largest rise of V between two output times, >= 0),
+    s1_inf_max_after_per_vessel, b_tilde_inf_max_after_per_vessel (max over t >= t_after:
+    report.after, or the fault start; NaN without either)
+Design 3 (t_c the coordination time, metrics.convergence; "after coordination": t >= t_c +
+settle_margin; the end window: t >= t[-1] - end_window; t_move the first time sigma_1 >
+0.5, NaN if never):
+    z1_inf_end_max, zeta3_tilde_end_max, cross_track_end_max, along_track_end_max
+    zeta3_tilde_final, cross_track_final, along_track_final, frame_surge_final, U_d_final
+    sigma1_max_while_uncoordinated   max sigma_1 while |z_1|_inf >= coordination_threshold (0 if never)
+    frame_travel_before_coordination_m   trapezoid of U_d sigma_1 over t <= t_c (all t if t_c = inf)
+    frame_start_time_s       t_move
+    zeta3_tilde_at_coordination   |zeta3_tilde| interpolated at t_c (NaN if t_c = inf)
+    max_abs_sway_after_coordination, frame_sway_max_abs_after_coordination (NaN if empty)
+    max_abs_sway             per vessel
+    frame_turn_rad, vessel_turn_rad   zeta_3 and psi_i at t_move (the last output time if
+                             F never moves) minus at ts[0]; vessel_turn_rad per vessel
+
+    series(design, ts, xs)                 {name: (T, ...)}: the states xs and the signals
+    design_metrics(name, design, options, ts, s, conv)   {name: array}
+    columns(values)                        {column: scalar}: a vector NAME as NAME_1, ...,
+                                           a matrix as NAME_i_j (1-based)
+    metric_names(sc), column_names(sc)     of a Scenario's design, without solving
+
+`options` is the scenario's [report] dict (thresholds and windows, static numbers).
+"""
+
+from __future__ import annotations
+
+import itertools
+import weakref
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .safety import settle_time_after
+from .windows import fault_start
+
+NAN = jnp.nan
+
+
+def series(design, ts, xs) -> dict:
+    """The states `xs` (leaves with a leading time axis) and every signal of
+    `design.evaluate` at the output times `ts`, by name."""
+    sig = jax.vmap(design.evaluate)(ts, xs)
+    sig.pop("derivative", None)
+    return {**xs, **sig}
+
+
+def _max_where(x, where, axis=0, empty=NAN):
+    """max of x over `axis` where `where` (broadcast along the trailing axes); `empty` if none."""
+    w = jnp.reshape(where, where.shape + (1,) * (x.ndim - where.ndim))
+    return jnp.where(jnp.any(where), jnp.max(jnp.where(w, x, -jnp.inf), axis=axis), empty)
+
+
+def _finite_rows(s):
+    """(T,) True where the vessels' state is finite (a failed solve leaves later rows non-finite)."""
+    return jnp.all(jnp.isfinite(s["eta"]), axis=(1, 2)) & jnp.all(jnp.isfinite(s["nu"]), axis=(1, 2))
+
+
+def guidance(s) -> dict:
+    """Designs 1 and 2: the guidance layer's final values and the largest sway."""
+    return {
+        "theta_rate_error_final": jnp.abs(s["theta_dot"][-1] - s["v_s"][-1]),
+        "surge_final": s["nu"][-1, :, 0],
+        "U_d_final": s["U_d"][-1],
+        "max_abs_sway": jnp.max(jnp.abs(s["nu"][:, :, 1]), axis=0),
+    }
+
+
+def design1(design, options, ts, s, conv) -> dict:
+    w0, w1 = options.get("window", [100.0, 300.0])
+    win = (ts >= w0) & (ts <= w1)
+    n = jnp.sum(win)
+    mean = jnp.sum(jnp.where(win, jnp.abs(s["path_speed"]), 0.0)) / jnp.maximum(n, 1)
+    return guidance(s) | {
+        "z_pos_inf_initial": jnp.max(jnp.abs(s["z"][0, :, :2])),
+        "path_speed_mean_window": jnp.where(n > 0, mean, NAN),
+    }
+
+
+def after_start(design, options):
+    """t_after of the after-fault bounds: report.after if set, else the fault start (inf
+    without a fault: no window)."""
+    after = options.get("after")
+    return jnp.asarray(after, float) if after is not None else fault_start(design.faults)
+
+
+def design2(design, options, ts, s, conv) -> dict:
+    s1 = jnp.max(jnp.abs(s["s1"]), axis=2)  # (T, r)
+    bt = jnp.max(jnp.abs(s["b_tilde"]), axis=2)
+    b = jnp.asarray(design.disturbance, float)
+    out = guidance(s)
+    surge, U = out["surge_final"], out["U_d_final"]
+    lyap = s["lyapunov"]
+    rise = jnp.max(jnp.diff(lyap), initial=0.0) if lyap.shape[0] > 1 else jnp.asarray(0.0)
+    w = (ts >= after_start(design, options)) & _finite_rows(s)
+    return out | {
+        "s1_inf_final": jnp.max(s1[-1]),
+        "s1_inf_final_per_vessel": s1[-1],
+        "s1_inf_max_per_vessel": jnp.max(s1, axis=0),
+        "b_tilde_inf_final": jnp.max(bt[-1]),
+        "b_tilde_inf_final_per_vessel": bt[-1],
+        "b_tilde_relative_final": jnp.where(jnp.any(b != 0), jnp.max(bt[-1]) / jnp.maximum(jnp.max(jnp.abs(b)), 1e-300),
+                                            NAN),
+        "b_hat_final": s["b_hat"][-1],
+        "tracking_time_s": ts[0] + settle_time_after(ts, jnp.max(s1, axis=1), ts[0], options["tracking_threshold"]),
+        "surge2_error_final": jnp.abs(surge[min(1, surge.shape[0] - 1)] - U),
+        "max_abs_tau": jnp.max(jnp.abs(s["tau"]), axis=(0, 1)),
+        "lyapunov_initial": lyap[0],
+        "lyapunov_final": lyap[-1],
+        "lyapunov_max_increase": rise,
+        "s1_inf_max_after_per_vessel": _max_where(s1, w),
+        "b_tilde_inf_max_after_per_vessel": _max_where(bt, w),
+    }
+
+
+def _index_at(ts, when):
+    """Index of the output time nearest `when` (the last one if `when` is not finite)."""
+    k = jnp.argmin(jnp.abs(ts - when))
+    return jnp.where(jnp.isfinite(when), k, ts.shape[0] - 1)
+
+
+def design3(design, options, ts, s, conv) -> dict:
+    z1 = jnp.max(jnp.abs(s["z1"]), axis=(1, 2))
+    zt, e, st = jnp.abs(s["zeta3_tilde"]), jnp.abs(s["cross_track"]), jnp.abs(s["along_track"])
+    s1, fv = s["sigma1"], s["frame_velocity"]
+    t_c = jnp.asarray(conv.coordination_time, float)
+    unc = z1 >= options["coordination_threshold"]
+    after = ts >= t_c + options["settle_margin"]  # false throughout when t_c = inf
+    end = ts >= ts[-1] - options["end_window"]
+    moving = s1 > 0.5
+    t_move = jnp.where(jnp.any(moving), ts[jnp.argmax(moving)], NAN)
+    # trapezoid of U_d sigma_1 over t <= t_c (the whole run if t_c = inf)
+    v = s["U_d"] * s1
+    t_end = jnp.where(jnp.isfinite(t_c), t_c, ts[-1])
+    seg = (ts[1:] <= t_end)
+    travel = jnp.sum(jnp.where(seg, 0.5 * (v[1:] + v[:-1]) * jnp.diff(ts), 0.0))
+    k = _index_at(ts, t_move)
+    sway = jnp.abs(s["nu"][:, :, 1])
+    return {
+        "z1_inf_end_max": _max_where(z1, end),
+        "zeta3_tilde_end_max": _max_where(zt, end),
+        "cross_track_end_max": _max_where(e, end),
+        "along_track_end_max": _max_where(st, end),
+        "zeta3_tilde_final": zt[-1],
+        "cross_track_final": e[-1],
+        "along_track_final": st[-1],
+        "sigma1_max_while_uncoordinated": _max_where(s1, unc, empty=0.0),
+        "frame_travel_before_coordination_m": travel,
+        "frame_start_time_s": t_move,
+        "zeta3_tilde_at_coordination": jnp.where(jnp.isfinite(t_c), jnp.interp(t_c, ts, zt), NAN),
+        "max_abs_sway_after_coordination": _max_where(jnp.max(sway, axis=1), after),
+        "max_abs_sway": jnp.max(sway, axis=0),
+        "frame_surge_final": fv[-1, 0],
+        "frame_sway_max_abs_after_coordination": _max_where(jnp.abs(fv[:, 1]), after),
+        "U_d_final": s["U_d"][-1],
+        "frame_turn_rad": s["zeta"][k, 2] - s["zeta"][0, 2],
+        "vessel_turn_rad": s["eta"][k, :, 2] - s["eta"][0, :, 2],
+    }
+
+
+_DESIGNS = {"design1": design1, "design2": design2, "design3": design3}
+
+
+def design_metrics(design_name: str, design, options: dict, ts, s, conv) -> dict:
+    """The per-design metrics (module docstring) of one scenario from its series `s`
+    (`series`) at `ts`, with its Convergence `conv` and [report] `options`, by name in
+    alphabetical order. Pure JAX."""
+    ts = jnp.asarray(ts, float)
+    values = _DESIGNS[design_name](design, options, ts, s, conv)
+    return {k: jnp.asarray(values[k], float) for k in sorted(values)}  # sorted, as a pytree of them is
+
+
+def columns(values: dict) -> dict:
+    """{column: scalar}: scalars as they are, a vector NAME as NAME_1, ..., NAME_k and a
+    matrix as NAME_i_j (1-based), in a table's column order."""
+    out = {}
+    for name, v in values.items():
+        shape = np.shape(v)
+        if not shape:
+            out[name] = v
+            continue
+        for idx in itertools.product(*(range(n) for n in shape)):
+            out[name + "".join(f"_{i + 1}" for i in idx)] = v[idx]
+    return out
+
+
+_SHAPES = {}  # id(Scenario) -> (weak reference to it, {name: shape}): traced once per scenario
+
+
+def _shapes(sc) -> dict:
+    """{name: shape} of the per-design metrics of a Scenario (traced, not solved)."""
+    hit = _SHAPES.get(id(sc))
+    if hit is None or hit[0]() is not sc:
+        hit = _SHAPES[id(sc)] = (weakref.ref(sc), _trace_shapes(sc))
+    return hit[1]
+
+
+def _trace_shapes(sc) -> dict:
+    from .convergence import NAMES, Convergence
+
+    ts = jnp.asarray(sc.ts, float)[:3]
+    xs = jax.tree_util.tree_map(lambda v: jnp.broadcast_to(jnp.asarray(v), (ts.shape[0],) + jnp.shape(v)), sc.y0)
+    conv = Convergence(*(jnp.zeros(()) for _ in NAMES))
+    out = jax.eval_shape(lambda: design_metrics(sc.design_name, sc.design, sc.options, ts, series(sc.design, ts, xs),
+                                                conv))
+    return {k: v.shape for k, v in out.items()}
+
+
+def metric_names(sc) -> list[str]:
+    """The per-design metrics of a Scenario, by name (metrics.json keys)."""
+    return list(_shapes(sc))
+
+
+def column_names(sc) -> list[str]:
+    """The table columns of a Scenario's per-design metrics (`columns`)."""
+    return list(columns({k: np.zeros(shape) for k, shape in _shapes(sc).items()}))
+
+
+def as_json(values: dict) -> dict:
+    """Plain Python numbers and lists (metrics.json)."""
+    return {k: (np.asarray(v).tolist() if np.ndim(v) else float(v)) for k, v in values.items()}
