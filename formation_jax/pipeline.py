@@ -90,7 +90,7 @@ def observed_metrics(scenario, ts, obs, series=None) -> tuple[dict, dict, dict]:
                             jnp.asarray(opts.get("safety_distance", 10.0), float),
                             jnp.asarray(opts["coordination_threshold"], float),
                             jnp.asarray(opts.get("path_threshold", 1.0), float), report)
-    return s.as_dict(), c.as_dict(), scenario_json(d)
+    return s.as_dict(), c.as_dict(), scenario_json(d, scenario)
 
 
 def safety_metrics(scenario, ts, obs) -> dict:

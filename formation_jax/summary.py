@@ -80,7 +80,7 @@ def fault_rows(sc, m: dict, notes: dict | None = None) -> list[tuple]:
     if "limited_vessels" in m:
         vs = ", ".join(map(str, m["limited_vessels"]))
         rows.append((c, f"max surge of vessel {vs} over the run vs u_max", notes.get("limit", f"u_max = {m['u_max']:g} m/s"),
-                     ", ".join(f"{u:.6f}" for u in m["surge_max_limited"]) + f" (u_max {m['u_max']:g})",
+                     ", ".join(f"{m['surge_max_limited'][v - 1]:.6f}" for v in m["limited_vessels"]) + f" (u_max {m['u_max']:g})",
                      "yes" if m["surge_excess_max"] <= 1e-4 else "NO"))
         rows.append((c, f"speed of the formation after {m['after_s']:g} s: mean; while vessel {vs} at u_max; otherwise",
                      notes.get("speed", "the speed the saturating vessel allows"),
@@ -90,11 +90,12 @@ def fault_rows(sc, m: dict, notes: dict | None = None) -> list[tuple]:
     if "failed_vessels" in m:
         vs = ", ".join(map(str, m["failed_vessels"]))
         x, y = m["failed_position_at_fault"]
-        drift = "; ".join(f"{t:.0f} s: {sp:.2f} m/s, {crs:.0f} deg" for t, _, _, sp, crs in m["failed_drift"])
+        drift = "; ".join(f"{t:.0f} s: {sp:.2f} m/s, {crs:.0f} deg" for t, _, _, sp, crs in m["failed_drift"]
+                          if math.isfinite(t))  # a sample past the solved part is NaN
         rows.append((c, f"vessel {vs} at the blackout ({m['failed_at_s']:g} s): north, east", notes.get("position", ""),
                      f"{x:.0f} m, {y:.0f} m", ""))
         rows.append((c, f"drift of vessel {vs}: speed over ground, course", notes.get("drift", ""), drift, ""))
-        lo, hi = (m["failed_course_range_deg"] + [float("nan")] * 2)[:2]
+        lo, hi = m["failed_course_range_deg"]
         rows.append((c, f"course range of vessel {vs} after the blackout; 1/u slope vs d_u/m_11", "",
                      f"{lo:.0f}-{hi:.0f} deg; {m['failed_inverse_surge_slope']:.4g} vs "
                      f"{m.get('failed_inverse_surge_slope_model', float('nan')):.4g} 1/m", ""))

@@ -56,7 +56,9 @@ def assert_surge_limited(res, vessel, u_max):
     # step that crosses it carries (measured: up to 2.2e-4 m/s on design2_saturation_windup)
     assert u.max() <= u_max + 5e-4
     assert u.max() >= u_max - 0.02  # it did saturate (band 0.02 m/s)
-    assert m["surge_max_limited"] == [pytest.approx(u.max())]
+    # per vessel, NaN for the vessels the limit does not touch
+    assert m["surge_max_limited"][vessel] == pytest.approx(u.max())
+    assert np.isnan([x for i, x in enumerate(m["surge_max_limited"]) if i != vessel]).all()
     assert m["time_at_limit"] > 0.0
     tau, cmd = ds.tau.values, ds.tau_command.values
     assert np.all(tau[:, vessel, 0] <= cmd[:, vessel, 0] + 1e-9 * (1 + np.abs(cmd[:, vessel, 0])))

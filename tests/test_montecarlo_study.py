@@ -61,27 +61,23 @@ def study_scenario():
 
 def assert_row_equals_run(ds, i, m, sc=None):
     """Every metric column of a study or sweep table (row i) equals the single run's
-    metrics.json, the per-design metrics (metrics.scenario) included; what metrics.json
-    holds besides is the NumPy report (fault-case metrics), the thesis names of the
-    convergence metrics and the solver's statistics."""
+    metrics.json, the per-design and fault-case metrics (metrics.scenario) included, and
+    every key of metrics.json is a table column except the few that are not measured."""
     from formation_jax.metrics import scenario as per_design
 
     sc = sc or study_scenario()
     row = metric_table.from_metrics(m, sc)
     assert set(row) == set(metric_table.columns(scenario=sc))
     assert {"surge_final_1", "surge_final_3", "max_abs_sway_2", "theta_rate_error_final", "U_d_final",
-            "z_pos_inf_initial", "path_speed_mean_window"} <= set(per_design.column_names(sc))
+            "z_pos_inf_initial", "path_speed_mean_window", "z_inf_max_after", "failed_drift_5_4",
+            "spacing_error_max_after", "failed_inverse_surge_slope"} <= set(per_design.column_names(sc))
     from formation_jax.metrics.convergence import DESIGN_NAMES
     from formation_jax.metrics.report import fault_events
 
     assert fault_events(sc.design.faults)["blackout"]  # so that the report-only keys below are the blackout's
-    report_only = {"after_s", "solved_until_s", "solved_to_end", "z_inf_max_after", "z_inf_max_after_time_s", "z_inf_end",
-                   "q_inf_max_after", "q_inf_max_after_time_s", "q_inf_end", "formation_speed_mean_after", "U_d_end",
-                   "failed_vessels", "failed_at_s", "failed_position_at_fault", "failed_east_at_fault", "failed_drift",
-                   "failed_course_range_deg", "failed_inverse_surge_slope", "failed_inverse_surge_slope_model",
-                   "spacing_error_max_after", "spacing_error_end", "spacing_pairs", "relative_heading_error_max_after",
-                   "relative_heading_error_end", "path_following_at_fault", "path_following_min_after",
-                   "window_s", "solver", *DESIGN_NAMES["design1"]}
+    # what metrics.json holds besides the table's metrics: the blackout's own description
+    # (fault_case.echoes), the report window, the solver's statistics, the thesis names
+    report_only = {"failed_vessels", "spacing_pairs", "window_s", "solver", *DESIGN_NAMES["design1"]}
     in_table = set(metric_table.KEYS) | set(per_design.metric_names(sc))
     assert set(m) - in_table <= report_only, set(m) - in_table - report_only
     for c, v in row.items():
@@ -89,8 +85,6 @@ def assert_row_equals_run(ds, i, m, sc=None):
         assert got == pytest.approx(v, rel=1e-6, abs=1e-9, nan_ok=True), c
     # the thesis-report names of metrics.json (z_inf_final, coordination_time_s, ...) are the
     # convergence columns under another name
-    from formation_jax.metrics.convergence import DESIGN_NAMES
-
     named = {k: v for names in DESIGN_NAMES.values() for k, v in names.items() if k in m}
     assert "coordination_time_s" in named and ("z_inf_final" in named or "z1_inf_final" in named)
     for k, c in named.items():

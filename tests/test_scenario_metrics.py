@@ -39,6 +39,13 @@ def _design3_series(ts, sigma1, z1_max):
     }
 
 
+def _healthy_design(r=2):
+    """What design3's metrics read of a design: its formation l_i(t) and its fault chain."""
+    from formation_jax.faults import NoFaults
+
+    return types.SimpleNamespace(formation=lambda t: jnp.zeros((r, 3)), faults=NoFaults())
+
+
 @pytest.mark.unit
 def test_design3_definitions_on_hand_made_series():
     ts = jnp.arange(11.0)  # 0, 1, ..., 10 s
@@ -47,7 +54,7 @@ def test_design3_definitions_on_hand_made_series():
     s = _design3_series(ts, sigma1, z1_max)
     conv = types.SimpleNamespace(coordination_time=jnp.asarray(5.0))
     opts = {"coordination_threshold": 1.0, "settle_margin": 1.0, "end_window": 2.0}
-    m = per_design.design_metrics("design3", None, opts, ts, s, conv)
+    m = per_design.design_metrics("design3", _healthy_design(), opts, ts, s, conv)
     assert float(m["frame_start_time_s"]) == 3.0
     assert float(m["frame_turn_rad"]) == pytest.approx(0.9)  # 0.3 rad/s for 3 s
     np.testing.assert_allclose(m["vessel_turn_rad"], [0.03, -0.06])
@@ -62,12 +69,12 @@ def test_design3_definitions_on_hand_made_series():
     np.testing.assert_allclose(m["max_abs_sway"], [2.0, 6.0])
     assert float(m["frame_sway_max_abs_after_coordination"]) == 5.0  # |fv_2| = 0.5 t at t = 10
     # never coordinated: no window after it, the whole run for the travel, the nearest-time rules
-    never = per_design.design_metrics("design3", None, opts, ts, s, types.SimpleNamespace(coordination_time=jnp.inf))
+    never = per_design.design_metrics("design3", _healthy_design(), opts, ts, s, types.SimpleNamespace(coordination_time=jnp.inf))
     assert np.isnan(float(never["max_abs_sway_after_coordination"]))
     assert np.isnan(float(never["zeta3_tilde_at_coordination"]))
     assert float(never["frame_travel_before_coordination_m"]) == pytest.approx(4.0 + 2.0 * 6)
     # F never moves: the turns are measured at the last output time
-    still = per_design.design_metrics("design3", None, opts, ts, _design3_series(ts, 0 * ts, z1_max), conv)
+    still = per_design.design_metrics("design3", _healthy_design(), opts, ts, _design3_series(ts, 0 * ts, z1_max), conv)
     assert np.isnan(float(still["frame_start_time_s"])) and float(still["frame_turn_rad"]) == pytest.approx(3.0)
     assert float(still["sigma1_max_while_uncoordinated"]) == 0.0
 
@@ -120,3 +127,90 @@ def test_design1_study_config_has_its_columns():
     cols = per_design.column_names(sc)
     assert cols == ["U_d_final", "max_abs_sway_1", "max_abs_sway_2", "max_abs_sway_3", "path_speed_mean_window",
                     "surge_final_1", "surge_final_2", "surge_final_3", "theta_rate_error_final", "z_pos_inf_initial"]
+
+
+def _fleet_series(ts, u2, nan_from=None):
+    """Three vessels: 1 and 3 still at (0, 0) and (0, 20); vessel 2 heads east (psi = pi/2)
+    at surge speed u2(t) from (0, 10)."""
+    T = ts.shape[0]
+    eta = jnp.zeros((T, 3, 3)).at[:, 2, 1].set(20.0).at[:, 1, 1].set(10.0 + 5.0 * ts).at[:, 1, 2].set(jnp.pi / 2)
+    nu = jnp.zeros((T, 3, 3)).at[:, 1, 0].set(u2)
+    if nan_from is not None:
+        eta = eta.at[ts >= nan_from].set(jnp.nan)
+    return {"eta": eta, "nu": nu, "U_d": 1.5 * jnp.ones(T)}
+
+
+def _stand_in(*faults):
+    from formation_jax.faults import Faults
+
+    M = jnp.broadcast_to(jnp.eye(3) * 2.0, (3, 3, 3))
+    return types.SimpleNamespace(faults=Faults(tuple(faults)), vessels=types.SimpleNamespace(M=M, D_u=M / 4.0))
+
+
+@pytest.mark.unit
+def test_blackout_metrics_on_hand_made_series():
+    from formation_jax.faults import blackout
+    from formation_jax.metrics import fault_case
+
+    ts = jnp.arange(0.0, 601.0, 10.0)
+    u2 = jnp.where(ts >= 100.0, 1.0 / (1.0 + 0.02 * (ts - 100.0)), 1.0)  # 1/u rises at 0.02 per s
+    s = _fleet_series(ts, u2)
+    design = _stand_in(blackout(jnp.array([0.0, 1.0, 0.0]), start=100.0))
+    pw = 1.0 - ts / 1000.0
+    l = jnp.zeros((ts.shape[0], 3, 3))
+    m = fault_case.metrics(design, {"after": None}, ts, s, {"e": ts / 2.0}, 2.0 * jnp.ones_like(ts), pw, l)
+    assert float(m["after_s"]) == 100.0 and float(m["solved_to_end"]) == 1.0 and float(m["solved_until_s"]) == 600.0
+    assert float(m["e_max_after"]) == 300.0 and float(m["e_max_after_time_s"]) == 600.0 and float(m["e_end"]) == 300.0
+    assert float(m["failed_at_s"]) == 100.0
+    np.testing.assert_allclose(m["failed_position_at_fault"], [0.0, 510.0])
+    # rows at 100, 250, 450, 550 s and the end; course east (90 deg), speed u2
+    np.testing.assert_allclose(np.asarray(m["failed_drift"])[:, 0], [100.0, 250.0, 450.0, 550.0, 600.0])
+    np.testing.assert_allclose(np.asarray(m["failed_drift"])[:, 3], 1.0 / (1.0 + 0.02 * np.array([0, 150, 350, 450, 500])))
+    np.testing.assert_allclose(np.asarray(m["failed_drift"])[:, 4], 90.0)
+    np.testing.assert_allclose(m["failed_course_range_deg"], [90.0, 90.0])
+    assert float(m["failed_inverse_surge_slope"]) == pytest.approx(0.02, rel=1e-9)
+    assert float(m["failed_inverse_surge_slope_model"]) == pytest.approx(0.25)  # d_u / m_11 of the stand-in
+    # l = 0: the spacing error is the distance of each pair; the largest is 1-2 at the end (3010 m)
+    assert float(m["spacing_error_max_after"]) == pytest.approx(3010.0) == float(m["spacing_error_end"])
+    assert float(m["relative_heading_error_max_after"]) == pytest.approx(np.pi / 2)
+    assert float(m["path_following_at_fault"]) == pytest.approx(0.9) and float(m["path_following_min_after"]) == pytest.approx(0.4)
+    # a solve that stopped at 500 s: the metrics over the solved part, the missing drift row NaN
+    cut = fault_case.metrics(design, {"after": None}, ts, _fleet_series(ts, u2, nan_from=500.0), {"e": ts / 2.0},
+                             2.0 * jnp.ones_like(ts), pw, l)
+    assert float(cut["solved_to_end"]) == 0.0 and float(cut["solved_until_s"]) == 490.0
+    assert float(cut["e_end"]) == 245.0
+    drift = np.asarray(cut["failed_drift"])
+    np.testing.assert_allclose(drift[[0, 1, 2, 4], 0], [100.0, 250.0, 450.0, 490.0])
+    assert np.isnan(drift[3]).all()
+    js = fault_case.for_json(cut, fault_case.echoes(design.faults, {}))
+    assert [row[0] for row in js["failed_drift"] if np.isfinite(row[0])] == [100.0, 250.0, 450.0, 490.0]
+    assert js["failed_vessels"] == [2] and js["spacing_pairs"] == [[1, 2], [1, 3], [2, 3]] and js["solved_to_end"] is False
+    # the vessel list of the mask empty: no fault, every value NaN, nothing for metrics.json
+    none = fault_case.metrics(_stand_in(blackout(jnp.zeros(3), start=100.0)), {"after": None}, ts, s, {"e": ts},
+                              jnp.ones_like(ts), pw, l)
+    assert all(np.isnan(np.asarray(v, float)).all() for k, v in none.items() if k not in ("solved_until_s", "solved_to_end",
+                                                                                         "e_end", "U_d_end"))
+    assert fault_case.for_json(none, {}) == {}
+
+
+@pytest.mark.unit
+def test_surge_limit_metrics_on_hand_made_series():
+    from formation_jax.faults import SurgeLimit
+    from formation_jax.metrics import fault_case
+
+    ts = jnp.arange(0.0, 601.0, 10.0)
+    u1 = jnp.where(ts >= 300.0, 5.0, 4.0)  # at the limit (within band 0.1 of u_max = 5) from 300 s
+    s = _fleet_series(ts, 2.0)
+    s["nu"] = s["nu"].at[:, 0, 0].set(u1)
+    speed = jnp.where(ts >= 300.0, 1.0, 3.0)
+    design = _stand_in(SurgeLimit(jnp.array([1.0, 0.0, 0.0]), 5.0, start=0.0, band=0.1))
+    m = fault_case.metrics(design, {"after": 200.0}, ts, s, {}, speed, jnp.ones_like(ts), jnp.zeros((ts.shape[0], 3, 3)))
+    assert float(m["after_s"]) == 200.0 and float(m["u_max"]) == 5.0
+    np.testing.assert_array_equal(np.isnan(np.asarray(m["surge_max_limited"])), [False, True, True])
+    assert float(m["surge_max_limited"][0]) == 5.0 and float(m["surge_excess_max"]) == 0.0
+    assert float(m["limited_fraction_after"]) == pytest.approx(31 / 41)  # 300..600 of 200..600 s
+    assert float(m["formation_speed_while_limited"]) == 1.0 and float(m["formation_speed_while_free"]) == 3.0
+    np.testing.assert_allclose(m["surge_max_per_vessel_after"], [5.0, 2.0, 0.0])
+    js = fault_case.for_json(m, fault_case.echoes(design.faults, {}))
+    assert js["limited_vessels"] == [1] and js["surge_max_limited"][0] == 5.0 and np.isnan(js["surge_max_limited"][1:]).all()
+    assert "failed_drift" not in js

@@ -161,33 +161,14 @@ def build(sec: C.Section, text: str = "") -> Scenario:
 
 
 # ------------------------------------------------------------------ metrics
-def guidance_metrics(sc: Scenario, ds, conv: dict, formation=None) -> dict:
-    """The NumPy report metrics of the group-agreement guidance layer, shared by Designs 1
-    and 2: the fault-case metrics of the run's faults (metrics.fault_case_metrics) and the
+def metrics(sc: Scenario, ds, conv: dict) -> dict:
+    """What metrics.json adds to the metrics of metrics/ (README, 'Output format'): the
     thesis's names for the convergence metrics `conv` (metrics.convergence: the same
-    numbers). The per-design metrics (final surge speeds, max sway, ...) are
-    metrics.scenario's, which a study's table carries too. `formation`: the schedule l_i(t)
-    (default the design's; Design 2 passes its guidance system's)."""
-    from .. import metrics as M
+    numbers) and the report window. The per-design and fault-case metrics are
+    metrics.scenario's, which a study's table carries too."""
     from ..metrics.convergence import report_names
 
-    t = ds.time.values
-    zinf = M.inf_norm(ds.z.values, (1, 2))
-    qinf = M.inf_norm(ds.q.values, 1)
-    faults = M.fault_case_metrics(
-        ds, sc.design.faults, {"z_inf": zinf, "q_inf": qinf}, formation_speed=ds.path_speed.values,
-        path_following=ds.sigma2.values * ds.beta.values, formation_l=M.schedule_history(sc.design.formation if formation is None else formation, t),
-        vessels=sc.design.vessels, after=sc.options.get("after"),
-    )
-    return faults | report_names(sc.design_name, conv)
-
-
-def metrics(sc: Scenario, ds, conv: dict) -> dict:
-    """The NumPy report metrics of metrics.json (README, 'Output format'; the per-design ones
-    are metrics.scenario's); `conv`: the run's convergence metrics."""
-    out = guidance_metrics(sc, ds, conv)
-    out["window_s"] = list(sc.options.get("window", [100.0, 300.0]))
-    return out
+    return report_names(sc.design_name, conv) | {"window_s": list(sc.options.get("window", [100.0, 300.0]))}
 
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:

@@ -28,7 +28,7 @@ from ..faults import NoFaults
 from ..vessel import stack
 from . import Scenario
 from .fault_config import build_faults
-from .design1 import build_guidance_gains, build_mission, guidance_metrics, header
+from .design1 import build_guidance_gains, build_mission, header
 
 # What the thesis reports (Sec. 3.3.8, Figs. 3.14-3.17), and the acceptance used by the tests and the summary.
 THESIS = {
@@ -151,12 +151,13 @@ def build(sec: C.Section, text: str = "") -> Scenario:
 
 # ------------------------------------------------------------------ metrics
 def metrics(sc: Scenario, ds, conv: dict) -> dict:
-    """The NumPy report metrics of metrics.json (README, 'Output format'; the per-design ones,
-    tracking and estimation errors included, are metrics.scenario's); `conv`: the run's
-    convergence metrics."""
-    out = guidance_metrics(sc, ds, conv, formation=sc.design.guidance.formation)
-    out["b_true"] = np.asarray(sc.design.disturbance).tolist()
-    return out
+    """What metrics.json adds to the metrics of metrics/ (README, 'Output format'): the
+    thesis's names for the convergence metrics `conv` and the true bias b. The per-design
+    metrics, tracking and estimation errors included, and the fault-case metrics are
+    metrics.scenario's."""
+    from ..metrics.convergence import report_names
+
+    return report_names(sc.design_name, conv) | {"b_true": np.asarray(sc.design.disturbance).tolist()}
 
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:

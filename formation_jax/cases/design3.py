@@ -185,29 +185,15 @@ def build(sec: C.Section, text: str = "") -> Scenario:
 
 # ------------------------------------------------------------------ metrics
 def metrics(sc: Scenario, ds, conv: dict) -> dict:
-    """The NumPy report metrics of metrics.json (README, 'Output format'; the per-design ones,
-    the end-window maxima and the frame's start and turn, are metrics.scenario's): the
-    fault-case metrics and the thesis's names for the convergence metrics `conv`
-    (metrics.convergence): z1_inf_initial, z1_inf_final and coordination_time_s are
-    formation_error_initial, formation_error_final, coordination_time."""
-    from .. import metrics as M
+    """What metrics.json adds to the metrics of metrics/ (README, 'Output format'): the
+    thesis's names for the convergence metrics `conv` (metrics.convergence):
+    z1_inf_initial, z1_inf_final and coordination_time_s are formation_error_initial,
+    formation_error_final, coordination_time; and the end window. The per-design metrics
+    (the end-window maxima, the frame's start and turn) and the fault-case metrics are
+    metrics.scenario's."""
     from ..metrics.convergence import report_names
 
-    t = ds.time.values
-    z1inf = M.inf_norm(ds.z1.values, (1, 2))
-    zt = np.abs(ds.zeta3_tilde.values)
-    e = np.abs(ds.cross_track.values)
-    s = np.abs(ds.along_track.values)
-    fv = ds.frame_velocity.values
-    l = np.array(M.schedule_history(sc.design.formation, t))  # a writable copy
-    if "psi_c" in ds:  # relative headings from algorithm (3.188): the filter states
-        l[:, :, 2] = ds.psi_c.values[:, :, 0]
-    faults = M.fault_case_metrics(
-        ds, sc.design.faults, {"z1_inf": z1inf, "zeta3_tilde": zt, "along_track": s, "cross_track": e},
-        formation_speed=fv[:, 0], path_following=ds.sigma1.values, formation_l=l, vessels=sc.design.vessels,
-        after=sc.options.get("after"),
-    )
-    return faults | report_names(sc.design_name, conv) | {"end_window_s": float(sc.options["end_window"])}
+    return report_names(sc.design_name, conv) | {"end_window_s": float(sc.options["end_window"])}
 
 
 def summary_rows(sc: Scenario, m: dict) -> list[tuple]:

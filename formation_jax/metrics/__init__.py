@@ -15,31 +15,25 @@
               and estimation errors, Design 3's end-window maxima and the frame's start
               and turn): pure JAX over the states and signals at the output times, in a
               batch (from the states it saved) as in a single run
-    report    NumPy report metrics of a single run on its Dataset: the fault-case metrics
-              of the thesis's Ch. 4 (drift samples, spacing errors, ...)
-    table     the columns of a study or sweep table: every safety, outcome, convergence
-              and per-design metric
+    fault_case the fault-case metrics of the thesis's Ch. 4 (error bounds after the fault,
+              the saturating vessel's speeds, the failed vessel's drift, spacing errors):
+              pure JAX, called by scenario's, in a batch as in a single run
+    report    NumPy helpers of a single run (the solver's statistics; the faults and the
+              solved part for the figures)
+    table     the columns of a study or sweep table: every safety, outcome, convergence,
+              per-design and fault-case metric
 
-A single run's metrics.json holds all of them; a study's or sweep's table holds safety,
-smooth, convergence and per-design metrics, the same numbers for the same scenario (a
-per-vessel vector NAME as NAME_1, ..., NAME_r). The fault-case metrics (report) are not in
-a table: they describe one case's failure (which vessel drifts where, sampled at set
-times, its course range, a fitted decay rate) rather than a number per scenario.
+A single run's metrics.json holds all of them, and a study's or sweep's table the same
+numbers for the same scenario (a per-vessel vector NAME as NAME_1, ..., NAME_r, a matrix
+NAME_i_j). metrics.json has besides only what is not measured: the thesis's names of the
+convergence metrics, the chain's own description (fault_case.echoes: which vessels fail
+or are limited), config echoes and the solver's statistics.
 """
 
 from .convergence import NAMES as CONVERGENCE_NAMES  # noqa: F401
 from .convergence import Convergence, converge  # noqa: F401
-from .report import (  # noqa: F401
-    fault_case_metrics,
-    fault_events,
-    finite_length,
-    first_time_below,
-    ground_velocity,
-    inf_norm,
-    schedule_history,
-    settling_time,
-    solver_stats,
-)
+from .fault_case import ground_velocity  # noqa: F401
+from .report import fault_events, finite_length, solver_stats  # noqa: F401
 from .safety import SUMMARY_FIELDS, SafetySummary, settle_time_after, summarize  # noqa: F401
 from .smooth import NAMES as OUTCOME_NAMES  # noqa: F401
 from .smooth import Outcomes  # noqa: F401

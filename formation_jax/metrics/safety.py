@@ -103,8 +103,7 @@ def settle_time_after(ts, series, t_ref, threshold):
     """First output time t >= t_ref after which `series` < threshold at every later output
     time, minus t_ref (0 if it already holds at t_ref); inf if it is not below the
     threshold at the last output time, or if t_ref is after the last output time
-    (a fault that has not ended within the run). The one settling time of the project
-    (`report.settling_time` is t_ref = ts[0] of it)."""
+    (a fault that has not ended within the run). The one settling time of the project."""
     above = (series >= threshold) & (ts >= t_ref)
     last_above = jnp.max(jnp.where(above, jnp.arange(ts.shape[0]), -1))
     never = (last_above == ts.shape[0] - 1) | (t_ref > ts[-1])

@@ -57,8 +57,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import fault_case
+from .reduce import max_where, solved_rows
 from .safety import settle_time_after
-from .windows import fault_start
+from .windows import after_start
 
 NAN = jnp.nan
 
@@ -71,17 +73,6 @@ def series(design, ts, xs) -> dict:
     return {**xs, **sig}
 
 
-def _max_where(x, where, axis=0, empty=NAN):
-    """max of x over `axis` where `where` (broadcast along the trailing axes); `empty` if none."""
-    w = jnp.reshape(where, where.shape + (1,) * (x.ndim - where.ndim))
-    return jnp.where(jnp.any(where), jnp.max(jnp.where(w, x, -jnp.inf), axis=axis), empty)
-
-
-def _finite_rows(s):
-    """(T,) True where the vessels' state is finite (a failed solve leaves later rows non-finite)."""
-    return jnp.all(jnp.isfinite(s["eta"]), axis=(1, 2)) & jnp.all(jnp.isfinite(s["nu"]), axis=(1, 2))
-
-
 def guidance(s) -> dict:
     """Designs 1 and 2: the guidance layer's final values and the largest sway."""
     return {
@@ -92,33 +83,34 @@ def guidance(s) -> dict:
     }
 
 
+def guidance_fault_case(design, formation, options, ts, s) -> dict:
+    """Designs 1 and 2: the fault-case metrics (fault_case.py) of the guidance layer's error
+    norms |z|_inf and |q|_inf, the speed of p_d(theta), the weight sigma_2 beta and l_i(t)."""
+    errors = {"z_inf": jnp.max(jnp.abs(s["z"]), axis=(1, 2)), "q_inf": jnp.max(jnp.abs(s["q"]), axis=1)}
+    return fault_case.metrics(design, options, ts, s, errors, s["path_speed"], s["sigma2"] * s["beta"],
+                              jax.vmap(formation)(ts))
+
+
 def design1(design, options, ts, s, conv) -> dict:
     w0, w1 = options.get("window", [100.0, 300.0])
     win = (ts >= w0) & (ts <= w1)
     n = jnp.sum(win)
     mean = jnp.sum(jnp.where(win, jnp.abs(s["path_speed"]), 0.0)) / jnp.maximum(n, 1)
-    return guidance(s) | {
+    return guidance(s) | guidance_fault_case(design, design.formation, options, ts, s) | {
         "z_pos_inf_initial": jnp.max(jnp.abs(s["z"][0, :, :2])),
         "path_speed_mean_window": jnp.where(n > 0, mean, NAN),
     }
-
-
-def after_start(design, options):
-    """t_after of the after-fault bounds: report.after if set, else the fault start (inf
-    without a fault: no window)."""
-    after = options.get("after")
-    return jnp.asarray(after, float) if after is not None else fault_start(design.faults)
 
 
 def design2(design, options, ts, s, conv) -> dict:
     s1 = jnp.max(jnp.abs(s["s1"]), axis=2)  # (T, r)
     bt = jnp.max(jnp.abs(s["b_tilde"]), axis=2)
     b = jnp.asarray(design.disturbance, float)
-    out = guidance(s)
+    out = guidance(s) | guidance_fault_case(design, design.guidance.formation, options, ts, s)
     surge, U = out["surge_final"], out["U_d_final"]
     lyap = s["lyapunov"]
     rise = jnp.max(jnp.diff(lyap), initial=0.0) if lyap.shape[0] > 1 else jnp.asarray(0.0)
-    w = (ts >= after_start(design, options)) & _finite_rows(s)
+    w = (ts >= after_start(design.faults, options.get("after"))) & solved_rows(s["eta"], s["nu"])
     return out | {
         "s1_inf_final": jnp.max(s1[-1]),
         "s1_inf_final_per_vessel": s1[-1],
@@ -134,8 +126,8 @@ def design2(design, options, ts, s, conv) -> dict:
         "lyapunov_initial": lyap[0],
         "lyapunov_final": lyap[-1],
         "lyapunov_max_increase": rise,
-        "s1_inf_max_after_per_vessel": _max_where(s1, w),
-        "b_tilde_inf_max_after_per_vessel": _max_where(bt, w),
+        "s1_inf_max_after_per_vessel": max_where(s1, w),
+        "b_tilde_inf_max_after_per_vessel": max_where(bt, w),
     }
 
 
@@ -162,22 +154,27 @@ def design3(design, options, ts, s, conv) -> dict:
     travel = jnp.sum(jnp.where(seg, 0.5 * (v[1:] + v[:-1]) * jnp.diff(ts), 0.0))
     k = _index_at(ts, t_move)
     sway = jnp.abs(s["nu"][:, :, 1])
-    return {
-        "z1_inf_end_max": _max_where(z1, end),
-        "zeta3_tilde_end_max": _max_where(zt, end),
-        "cross_track_end_max": _max_where(e, end),
-        "along_track_end_max": _max_where(st, end),
+    l = jax.vmap(design.formation)(ts)
+    if "psi_c" in s:  # relative headings from algorithm (3.188): the filter states
+        l = l.at[:, :, 2].set(s["psi_c"][:, :, 0])
+    faults = fault_case.metrics(design, options, ts, s, {"z1_inf": z1, "zeta3_tilde": zt, "along_track": st,
+                                                         "cross_track": e}, fv[:, 0], s1, l)
+    return faults | {
+        "z1_inf_end_max": max_where(z1, end),
+        "zeta3_tilde_end_max": max_where(zt, end),
+        "cross_track_end_max": max_where(e, end),
+        "along_track_end_max": max_where(st, end),
         "zeta3_tilde_final": zt[-1],
         "cross_track_final": e[-1],
         "along_track_final": st[-1],
-        "sigma1_max_while_uncoordinated": _max_where(s1, unc, empty=0.0),
+        "sigma1_max_while_uncoordinated": max_where(s1, unc, empty=0.0),
         "frame_travel_before_coordination_m": travel,
         "frame_start_time_s": t_move,
         "zeta3_tilde_at_coordination": jnp.where(jnp.isfinite(t_c), jnp.interp(t_c, ts, zt), NAN),
-        "max_abs_sway_after_coordination": _max_where(jnp.max(sway, axis=1), after),
+        "max_abs_sway_after_coordination": max_where(jnp.max(sway, axis=1), after),
         "max_abs_sway": jnp.max(sway, axis=0),
         "frame_surge_final": fv[-1, 0],
-        "frame_sway_max_abs_after_coordination": _max_where(jnp.abs(fv[:, 1]), after),
+        "frame_sway_max_abs_after_coordination": max_where(jnp.abs(fv[:, 1]), after),
         "U_d_final": s["U_d"][-1],
         "frame_turn_rad": s["zeta"][k, 2] - s["zeta"][0, 2],
         "vessel_turn_rad": s["eta"][k, :, 2] - s["eta"][0, :, 2],
@@ -185,6 +182,9 @@ def design3(design, options, ts, s, conv) -> dict:
 
 
 _DESIGNS = {"design1": design1, "design2": design2, "design3": design3}
+# the error series of each design's fault-case metrics (fault_case.py)
+ERRORS = {"design1": ("z_inf", "q_inf"), "design2": ("z_inf", "q_inf"),
+          "design3": ("z1_inf", "zeta3_tilde", "along_track", "cross_track")}
 
 
 def design_metrics(design_name: str, design, options: dict, ts, s, conv) -> dict:
@@ -237,11 +237,21 @@ def metric_names(sc) -> list[str]:
     return list(_shapes(sc))
 
 
+def metric_shapes(sc) -> dict:
+    """{name: shape} of the per-design metrics of a Scenario."""
+    return dict(_shapes(sc))
+
+
 def column_names(sc) -> list[str]:
     """The table columns of a Scenario's per-design metrics (`columns`)."""
     return list(columns({k: np.zeros(shape) for k, shape in _shapes(sc).items()}))
 
 
-def as_json(values: dict) -> dict:
-    """Plain Python numbers and lists (metrics.json)."""
-    return {k: (np.asarray(v).tolist() if np.ndim(v) else float(v)) for k, v in values.items()}
+def as_json(values: dict, sc) -> dict:
+    """The per-design metrics of a Scenario `sc` as metrics.json holds them: plain numbers
+    and lists, the fault-case groups that apply to its chain (fault_case.for_json) with
+    what the chain says of itself (fault_case.echoes)."""
+    faulty = fault_case.names(ERRORS[sc.design_name])
+    own = {k: (np.asarray(v).tolist() if np.ndim(v) else float(v)) for k, v in values.items() if k not in faulty}
+    return own | fault_case.for_json({k: v for k, v in values.items() if k in faulty},
+                                     fault_case.echoes(sc.design.faults, sc.options))

@@ -79,9 +79,10 @@ def from_metrics(m: dict, scenario=None) -> dict:
         else:
             out[name] = float(v)
     out.update({k: float(m[k]) for k in NAMES + CONVERGENCE})
-    if scenario is not None:
-        names = per_design.metric_names(scenario)
-        out.update({k: float(v) for k, v in per_design.columns({k: np.asarray(m[k], float) for k in names}).items()})
+    if scenario is not None:  # a fault-case group that does not apply is not in metrics.json: NaN in a table
+        shapes = per_design.metric_shapes(scenario)
+        out.update({k: float(v) for k, v in per_design.columns(
+            {k: np.asarray(m[k], float) if k in m else np.full(shape, np.nan) for k, shape in shapes.items()}).items()})
     return out
 
 

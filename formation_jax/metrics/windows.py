@@ -10,8 +10,9 @@ One definition for every metric family (safety, smooth, report):
                              measured over its faulty scenario's window
     after_fault_weight       w(t) in [0, 1]: the smooth window of the differentiable peak
                              (outcomes, docs/sensitivity.md)
-    evaluation_start         t_after of the Chapter 4 report bounds (NumPy, the config's
-                             report.after if given)
+    after_start              t_after of the Chapter 4 fault-case bounds: the config's
+                             report.after if given, else t_f (pure JAX; evaluation_start
+                             is its Python float for the figures)
 """
 
 from __future__ import annotations
@@ -71,10 +72,13 @@ def after_fault_weight(faults, t):
     return jnp.where(any_active, jnp.max(jnp.stack(steps), axis=0), 1.0)
 
 
-def evaluation_start(faults, after=None) -> float:
+def after_start(faults, after=None):
     """t_after of the fault-case bounds: the config's `report.after` if given, else t_f
-    (nan without faults). NumPy, outside any solve."""
-    if after is not None:
-        return float(after)
-    t = float(np.asarray(fault_start(faults)))
+    (inf without a fault: no window). Pure JAX."""
+    return jnp.asarray(after, float) if after is not None else jnp.asarray(fault_start(faults), float)
+
+
+def evaluation_start(faults, after=None) -> float:
+    """after_start as a Python float, nan where there is no window (the figures)."""
+    t = float(np.asarray(after_start(faults, after)))
     return t if np.isfinite(t) else float("nan")
