@@ -11,16 +11,8 @@ fixtures included (a way to find more candidates for the tier: the tests that pa
 import gc
 import os
 
-# The suite compiles far more than it runs (hundreds of solve structures, each run briefly),
-# so XLA's CPU backend generates code at optimization level 0: the compiled programs are the
-# same computations (the same HLO, the same IEEE operations), built ~30 % faster and run more
-# slowly (benchmarks/RESULTS.md, "The test suite at backend optimization level 0"). Set before
-# JAX starts its backend; subprocesses the tests start inherit it. Users' runs, studies and
-# benchmarks compile at XLA's default level.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-
-import jax  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import pytest
 
 jax.config.update("jax_enable_x64", True)
 _cache = os.environ.get("FORMATION_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))

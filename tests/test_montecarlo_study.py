@@ -263,7 +263,7 @@ def test_two_devices_give_the_same_table(reference, tmp_path):
         montecarlo({str(path)!r}, {N}, {str(tmp_path / 'out')!r}, worst=0, report=False)
         print(json.load(open({str(tmp_path / 'out' / 'run.json')!r}))["devices"])
     """)
-    env = env_for_subprocess(XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2")
+    env = env_for_subprocess(XLA_FLAGS="--xla_force_host_platform_device_count=2")
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.strip().endswith("2")
