@@ -537,6 +537,10 @@ def test_after_fault_metrics_and_the_healthy_twin(tmp_path):
     assert np.all(end[f] > 1.03 * end_twin[f]), (end[f], end_twin[f])
     # a scenario without a fault is its own healthy twin: the whole-run metrics agree, the differences are 0
     np.testing.assert_allclose(ds["sync_energy_vs_healthy"].values[healthy], 0.0, atol=1e-9)
+    np.testing.assert_allclose(ds["max_abs_sway_2_vs_healthy"].values[healthy], 0.0, atol=1e-9)
+    # the per-design metrics have a twin, the fault-case metrics (a twin has no fault) do not
+    assert "surge_final_1_healthy" in ds and "z_inf_max_after" in ds and "z_inf_max_after_healthy" not in ds
+    assert np.isfinite(ds["z_inf_max_after"].values[f]).all() and np.isnan(ds["z_inf_max_after"].values[healthy]).all()
     for c in AFTER_FAULT + ("peak_formation_error_after_fault_healthy", "peak_formation_error_after_fault_vs_healthy"):
         assert np.isnan(ds[c].values[healthy]).all(), c
     # the report says what was studied

@@ -126,9 +126,13 @@ class StudySummary(eqx.Module):
         m = table.row(rs.summary, rs.outcomes, rs.convergence, rs.design_metrics)
         ok = rs.success
         if self.healthy:
+            from ..metrics.scenario import fault_case_columns
+
             hs = self._summary(without_faults(design), y0, ts, settings, safety_distance, healthy_of=design)
+            skip = fault_case_columns(self.design_name, rs.design_metrics) if self.design_name else ()
             m = table.with_healthy(m, {k: jnp.where(hs.success, v, jnp.nan) for k, v in
-                                       table.row(hs.summary, hs.outcomes, hs.convergence, hs.design_metrics).items()})
+                                       table.row(hs.summary, hs.outcomes, hs.convergence, hs.design_metrics).items()},
+                                   skip=set(skip))
         return {"success": ok, "result_code": rs.result_code, "num_steps": rs.num_steps,
                 "num_rejected_steps": rs.num_rejected_steps, "metrics": m, "final": rs.final_state}
 

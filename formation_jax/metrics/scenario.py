@@ -247,6 +247,13 @@ def column_names(sc) -> list[str]:
     return list(columns({k: np.zeros(shape) for k, shape in _shapes(sc).items()}))
 
 
+def fault_case_columns(design_name: str, values: dict) -> list[str]:
+    """The columns of the fault-case metrics among `values` (name -> array or shape-bearing
+    array) of a design: what a healthy twin, which has no fault, does not compare."""
+    names = fault_case.names(ERRORS[design_name])
+    return list(columns({k: v for k, v in values.items() if k in names}))
+
+
 def as_json(values: dict, sc) -> dict:
     """The per-design metrics of a Scenario `sc` as metrics.json holds them: plain numbers
     and lists, the fault-case groups that apply to its chain (fault_case.for_json) with

@@ -3,7 +3,8 @@ outcome metric (smooth.py), every convergence metric (convergence.py) and, given
 scenario, every per-design metric (scenario.py) of a scenario, the same numbers a single
 run writes into metrics.json; with a healthy twin also each metric of the same scenario
 without its faults (NAME_healthy, measured over the faulty scenario's window) and the
-difference NAME_vs_healthy = NAME - NAME_healthy (positive: larger than healthy).
+difference NAME_vs_healthy = NAME - NAME_healthy (positive: larger than healthy); the fault-case metrics
+have no healthy counterpart.
 
     columns(healthy, scenario)   the metric columns (pairs as NAME_1, NAME_2; a per-vessel
                                  vector as NAME_1, ..., NAME_r)
@@ -37,10 +38,13 @@ def columns(healthy: bool = False, scenario=None) -> list[str]:
     for name in SUMMARY_FIELDS:
         out += [f"{name}_1", f"{name}_2"] if name in PAIRS else [name]
     out += list(NAMES) + list(CONVERGENCE)
+    skip = set()
     if scenario is not None:
         out += per_design.column_names(scenario)
+        skip = set(per_design.fault_case_columns(scenario.design_name, {k: np.zeros(v) for k, v in
+                                                                        per_design.metric_shapes(scenario).items()}))
     if healthy:
-        rel = [c for c in out if c not in NOT_RELATIVE]
+        rel = [c for c in out if c not in NOT_RELATIVE and c not in skip]
         out += [f"{c}_healthy" for c in rel] + [f"{c}_vs_healthy" for c in rel]
     return out
 
@@ -50,11 +54,12 @@ def row(safety, outcomes, convergence, design_metrics=None) -> dict:
             **per_design.columns(design_metrics or {})}
 
 
-def with_healthy(row_faulty: dict, row_healthy: dict) -> dict:
-    """The faulty row with the healthy twin's columns and the differences."""
+def with_healthy(row_faulty: dict, row_healthy: dict, skip=()) -> dict:
+    """The faulty row with the healthy twin's columns and the differences, except for the
+    columns NOT_RELATIVE and `skip` (the fault-case metrics: a healthy twin has no fault)."""
     out = dict(row_faulty)
     for c, v in row_faulty.items():
-        if c not in NOT_RELATIVE:
+        if c not in NOT_RELATIVE and c not in skip:
             out[f"{c}_healthy"] = row_healthy[c]
             out[f"{c}_vs_healthy"] = v - row_healthy[c]
     return out
