@@ -164,7 +164,7 @@ def solve_and_signals(design, y0, ts, settings: SolverSettings = SolverSettings(
     ts = np.asarray(ts, dtype=float)
     dyn, static = eqx.partition((design, y0, ts), eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dyn)
-    leaves = [jax.numpy.asarray(x) for x in leaves]
+    leaves = [jax.device_put(x) for x in leaves]  # jnp.asarray of a NumPy array compiles a copy per shape
     exp, hit = exported("run", _solve_and_signals, static, leaves, treedef, settings, folder)
     start = time.perf_counter()
     out = exp.call(*leaves)

@@ -71,8 +71,10 @@ class Schedule(eqx.Module):
 
     @property
     def levels(self):
-        """The values the signal settles to: initial, then after each step (K+1, *S)."""
-        return jnp.concatenate([self.initial[None], self.initial[None] + jnp.cumsum(self.deltas, axis=0)])
+        """The values the signal settles to: initial, then after each step (K+1, *S); NumPy
+        for a concrete schedule (a config check at build time compiles nothing)."""
+        xp = np if isinstance(self.initial, np.ndarray) and isinstance(self.deltas, np.ndarray) else jnp
+        return xp.concatenate([self.initial[None], self.initial[None] + xp.cumsum(self.deltas, axis=0)])
 
 
 def _time_derivative(f):

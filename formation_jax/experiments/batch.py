@@ -313,7 +313,7 @@ def _block_exported(base, params, y0s, ts, settings, summary, safety, constants=
 
     dyn, static = eqx.partition((base, params, y0s, ts, safety), eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dyn)
-    leaves = [jnp.asarray(x) for x in leaves]
+    leaves = [jax.device_put(x) for x in leaves]  # jnp.asarray of a NumPy array compiles a copy per shape
     key = repr(summary) + ("" if constants is None else constants.digest)
     exp, _ = exported("study-block", fn, static, leaves, treedef, settings, key=key)
     return exp.call(*leaves)
