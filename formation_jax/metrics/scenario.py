@@ -38,12 +38,16 @@ settle_margin; the end window: t >= t[-1] - end_window; t_move the first time si
     max_abs_sway             per vessel
     frame_turn_rad, vessel_turn_rad   zeta_3 and psi_i at t_move (the last output time if
                              F never moves) minus at ts[0]; vessel_turn_rad per vessel
+Every design also gets the fault-case metrics of its chain (fault_case.py) of its error
+series (ERRORS: |z|_inf, |q|_inf; Design 3 |z_1|_inf, |zeta3_tilde|, |s|, |e|).
 
     series(design, ts, xs)                 {name: (T, ...)}: the states xs and the signals
     design_metrics(name, design, options, ts, s, conv)   {name: array}
     columns(values)                        {column: scalar}: a vector NAME as NAME_1, ...,
                                            a matrix as NAME_i_j (1-based)
     metric_names(sc), column_names(sc)     of a Scenario's design, without solving
+    fault_case_columns(name, values)       the fault-case ones (a healthy twin skips them)
+    as_json(values, sc)                    metrics.json's form of them
 
 `options` is the scenario's [report] dict (thresholds and windows, static numbers).
 """
