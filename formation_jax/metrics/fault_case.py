@@ -42,8 +42,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .reduce import max_where, mean_where, min_where, solved_rows
-from .windows import after_start
+from .reduce import max_where, mean_where, min_where, nearest_index, solved_rows
+from .windows import after_start, touches
 
 DRIFT_OFFSETS_S = (0.0, 150.0, 350.0, 450.0)  # drift samples at t_fault + these, and at the end
 NAN = jnp.nan
@@ -53,10 +53,6 @@ def _kinds():
     from ..faults import Effectiveness, SurgeLimit
 
     return SurgeLimit, Effectiveness
-
-
-def _touches(f):
-    return jnp.any(f.mask > 0) & jnp.isfinite(f.start)
 
 
 def _first(items, cond):
@@ -101,10 +97,6 @@ def relative_heading_errors(eta, l):
     return jnp.abs((e + jnp.pi) % (2.0 * jnp.pi) - jnp.pi)
 
 
-def _nearest(ts, when):
-    return jnp.argmin(jnp.abs(ts - when))
-
-
 def metrics(design, options, ts, s, errors: dict, formation_speed, path_following, formation_l) -> dict:
     """The fault-case metrics (module docstring) of one scenario: `s` its states and signals
     at `ts` (scenario.series); errors: name -> (T,) error series of the design;
@@ -138,7 +130,7 @@ def metrics(design, options, ts, s, errors: dict, formation_speed, path_followin
 
     surges = [f for f in items if isinstance(f, SurgeLimit)]
     if surges:
-        found, f = _first(surges, _touches)
+        found, f = _first(surges, touches)
         limited = (f.mask > 0) & found  # (r,)
         u = nu[:, :, 0]
         at = jnp.any(limited[None, :] & (u >= f.u_max - f.band), axis=1)  # (T,)
@@ -156,7 +148,7 @@ def metrics(design, options, ts, s, errors: dict, formation_speed, path_followin
 
     outages = [f for f in items if isinstance(f, Effectiveness)]
     if outages:
-        found, f = _first(outages, lambda f: _touches(f) & jnp.all(f.delta == 0))
+        found, f = _first(outages, lambda f: touches(f) & jnp.all(f.delta == 0))
         i = jnp.argmax(f.mask > 0)
         start = jnp.where(found, f.start, jnp.inf)
         ei, ni = eta[:, i], nu[:, i]
@@ -165,7 +157,7 @@ def metrics(design, options, ts, s, errors: dict, formation_speed, path_followin
         post = solved & (ts >= start)
         whens = jnp.concatenate([start + jnp.asarray(DRIFT_OFFSETS_S), t_last[None]])
         valid = jnp.concatenate([start + jnp.asarray(DRIFT_OFFSETS_S) < t_last, jnp.ones(1, bool)]) & found
-        ks = jax.vmap(lambda x: _nearest(ts, x))(whens)
+        ks = jax.vmap(lambda x: nearest_index(ts, x))(whens)
         drift = jnp.stack([ts[ks], ei[ks, 0], ei[ks, 1], sp[ks], crs[ks]], axis=1)
         moving = post & (sp > 0.01)
         u = ni[:, 0]
@@ -175,7 +167,7 @@ def metrics(design, options, ts, s, errors: dict, formation_speed, path_followin
         xb, yb = mean_where(x, fit), mean_where(y, fit)
         sxy = jnp.sum(jnp.where(fit, (x - xb) * (y - yb), 0.0))
         sxx = jnp.sum(jnp.where(fit, (x - xb) ** 2, 0.0))
-        k0 = _nearest(ts, start)
+        k0 = nearest_index(ts, start)
         errs = spacing_errors(eta, formation_l)
         herr = relative_heading_errors(eta, formation_l)
         vessels = design.vessels

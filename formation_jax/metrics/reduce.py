@@ -1,6 +1,7 @@
 """Masked reductions over the output times (pure JAX), for the per-design and fault-case
 metrics: the largest, smallest or mean value where a mask holds, NaN (or `empty`) where
-it holds nowhere, so that an empty window is never a silent 0 or -inf."""
+it holds nowhere, so that an empty window is never a silent 0 or -inf; the leading solved
+output times; the output time nearest a given one."""
 
 from __future__ import annotations
 
@@ -28,3 +29,9 @@ def solved_rows(eta, nu):
     failed solve leaves the later ones non-finite)."""
     finite = jnp.all(jnp.isfinite(eta), axis=(1, 2)) & jnp.all(jnp.isfinite(nu), axis=(1, 2))
     return jnp.cumprod(finite.astype(jnp.int32)) > 0
+
+
+def nearest_index(ts, when):
+    """Index of the output time nearest `when` (the last one if `when` is not finite)."""
+    k = jnp.argmin(jnp.abs(ts - when))
+    return jnp.where(jnp.isfinite(when), k, ts.shape[0] - 1)

@@ -62,7 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import fault_case
-from .reduce import max_where, solved_rows
+from .reduce import max_where, nearest_index, solved_rows
 from .safety import settle_time_after
 from .windows import after_start
 
@@ -135,12 +135,6 @@ def design2(design, options, ts, s, conv) -> dict:
     }
 
 
-def _index_at(ts, when):
-    """Index of the output time nearest `when` (the last one if `when` is not finite)."""
-    k = jnp.argmin(jnp.abs(ts - when))
-    return jnp.where(jnp.isfinite(when), k, ts.shape[0] - 1)
-
-
 def design3(design, options, ts, s, conv) -> dict:
     z1 = jnp.max(jnp.abs(s["z1"]), axis=(1, 2))
     zt, e, st = jnp.abs(s["zeta3_tilde"]), jnp.abs(s["cross_track"]), jnp.abs(s["along_track"])
@@ -156,7 +150,7 @@ def design3(design, options, ts, s, conv) -> dict:
     t_end = jnp.where(jnp.isfinite(t_c), t_c, ts[-1])
     seg = (ts[1:] <= t_end)
     travel = jnp.sum(jnp.where(seg, 0.5 * (v[1:] + v[:-1]) * jnp.diff(ts), 0.0))
-    k = _index_at(ts, t_move)
+    k = nearest_index(ts, t_move)
     sway = jnp.abs(s["nu"][:, :, 1])
     l = jax.vmap(design.formation)(ts)
     if "psi_c" in s:  # relative headings from algorithm (3.188): the filter states

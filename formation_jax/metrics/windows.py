@@ -24,20 +24,21 @@ import numpy as np
 from jaxtyping import Array, Float
 
 
-def _touches(f):
+def touches(f):
+    """True if the fault `f` touches a vessel or link (a non-empty mask) at a finite start. Pure JAX."""
     return jnp.any(f.mask > 0) & jnp.isfinite(f.start)
 
 
 def fault_start(faults):
     """t_f: earliest start of a fault that touches anything (inf if none). Pure JAX."""
-    starts = [jnp.where(_touches(f), f.start, jnp.inf) for f in faults.items]
+    starts = [jnp.where(touches(f), f.start, jnp.inf) for f in faults.items]
     return jnp.min(jnp.stack(starts)) if starts else jnp.asarray(jnp.inf)
 
 
 def recovery_start(faults):
     """t_r: the latest end of the faults that touch anything if it is finite, else t_f
     (a fault that never ends: recovery is counted from its start; inf without a fault)."""
-    ends = [jnp.where(_touches(f), f.end, -jnp.inf) for f in faults.items]
+    ends = [jnp.where(touches(f), f.end, -jnp.inf) for f in faults.items]
     t_end = jnp.max(jnp.stack(ends)) if ends else jnp.asarray(-jnp.inf)
     return jnp.where(jnp.isfinite(t_end), t_end, fault_start(faults))
 
