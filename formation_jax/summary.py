@@ -67,7 +67,7 @@ def threshold_rows(sc, m: dict) -> list[tuple]:
 
 
 def fault_rows(sc, m: dict, notes: dict | None = None) -> list[tuple]:
-    """Rows of the fault-case metrics present in `m` (metrics.fault_case_metrics), with the
+    """Rows of the fault-case metrics present in `m` (metrics/fault_case.py), with the
     thesis's words from `notes` (row kind -> text: "limit", "speed", "drift", "formation",
     "path", "solve")."""
     notes = notes or {}
