@@ -67,9 +67,11 @@ def _first(items, cond):
 
 
 def ground_velocity(eta, nu):
-    """Velocity over ground (north, east) = R_2D(psi) (u, v), shape (..., 2)."""
-    c, s = jnp.cos(eta[..., 2]), jnp.sin(eta[..., 2])
-    return jnp.stack([c * nu[..., 0] - s * nu[..., 1], s * nu[..., 0] + c * nu[..., 1]], axis=-1)
+    """Velocity over ground (north, east) = R_2D(psi) (u, v), shape (..., 2): the first two
+    components of eta_dot = R(psi) nu (kinematics.rotate)."""
+    from ..kinematics import rotate
+
+    return rotate(eta[..., 2], nu)[..., :2]
 
 
 def course_deg(vel):
@@ -83,11 +85,10 @@ def pairs(r: int):
 
 
 def spacing_errors(eta, l):
-    """| |p_i - p_j| - |l_pi - l_pj| | for every pair i < j: (T, n_pairs)."""
-    iu, ju = pairs(eta.shape[1])
-    d = jnp.linalg.norm(eta[:, iu, :2] - eta[:, ju, :2], axis=-1)
-    d_l = jnp.linalg.norm(l[:, iu, :2] - l[:, ju, :2], axis=-1)
-    return jnp.abs(d - d_l)
+    """| |p_i - p_j| - |l_pi - l_pj| | for every pair i < j (closed_loop.pair_distances' order): (T, n_pairs)."""
+    from ..closed_loop import pair_distances
+
+    return jnp.abs(pair_distances(eta[..., :2]) - pair_distances(l[..., :2]))
 
 
 def relative_heading_errors(eta, l):

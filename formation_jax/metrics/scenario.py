@@ -62,7 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import fault_case
-from .reduce import max_where, nearest_index, solved_rows
+from .reduce import max_where, mean_where, nearest_index, solved_rows
 from .safety import settle_time_after
 from .windows import after_start
 
@@ -97,12 +97,9 @@ def guidance_fault_case(design, formation, options, ts, s) -> dict:
 
 def design1(design, options, ts, s, conv) -> dict:
     w0, w1 = options.get("window", [100.0, 300.0])
-    win = (ts >= w0) & (ts <= w1)
-    n = jnp.sum(win)
-    mean = jnp.sum(jnp.where(win, jnp.abs(s["path_speed"]), 0.0)) / jnp.maximum(n, 1)
     return guidance(s) | guidance_fault_case(design, design.formation, options, ts, s) | {
         "z_pos_inf_initial": jnp.max(jnp.abs(s["z"][0, :, :2])),
-        "path_speed_mean_window": jnp.where(n > 0, mean, NAN),
+        "path_speed_mean_window": mean_where(jnp.abs(s["path_speed"]), (ts >= w0) & (ts <= w1)),
     }
 
 
@@ -246,10 +243,15 @@ def column_names(sc) -> list[str]:
 
 
 def fault_case_columns(design_name: str, values: dict) -> list[str]:
-    """The columns of the fault-case metrics among `values` (name -> array or shape-bearing
-    array) of a design: what a healthy twin, which has no fault, does not compare."""
+    """The columns of the fault-case metrics among `values` (name -> array) of a design:
+    what a healthy twin, which has no fault, does not compare."""
     names = fault_case.names(ERRORS[design_name])
     return list(columns({k: v for k, v in values.items() if k in names}))
+
+
+def fault_case_column_names(sc) -> list[str]:
+    """`fault_case_columns` of a Scenario, without solving."""
+    return fault_case_columns(sc.design_name, {k: np.zeros(shape) for k, shape in _shapes(sc).items()})
 
 
 def as_json(values: dict, sc) -> dict:

@@ -41,8 +41,7 @@ def columns(healthy: bool = False, scenario=None) -> list[str]:
     skip = set()
     if scenario is not None:
         out += per_design.column_names(scenario)
-        skip = set(per_design.fault_case_columns(scenario.design_name, {k: np.zeros(v) for k, v in
-                                                                        per_design.metric_shapes(scenario).items()}))
+        skip = set(per_design.fault_case_column_names(scenario))
     if healthy:
         rel = [c for c in out if c not in NOT_RELATIVE and c not in skip]
         out += [f"{c}_healthy" for c in rel] + [f"{c}_vs_healthy" for c in rel]
