@@ -20,7 +20,9 @@ first one's jaxpr (as one call in the program, which XLA inlines) instead of tra
 whole controller again: tracing the `run` computation of a Design 1 case went from 6.5 s
 to 1.6 s. The design's concrete arrays (a study's shared parameters, a design closed over
 by `jit`) stay concrete inside, as static values, so their structural zeros are still
-skipped at trace time (linalg3.entries).
+skipped at trace time (linalg3.entries). Batched (`vmap`: studies, sweeps, the signals
+at the output times), `step` runs with the scenario axis innermost (scenario_axis.py):
+the same per-scenario code, evaluated on (r, 3, N) arrays instead of vmap's (N, r, 3).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from . import scenario_axis
 from .faults import Plant
 
 
@@ -121,7 +124,8 @@ def step(design, t, y):
 def _step_jit(traced, known, t, y):
     known = jax.tree_util.tree_map(lambda x: x.value if isinstance(x, _Concrete) else x, known,
                                    is_leaf=lambda x: isinstance(x, _Concrete))
-    return _step(eqx.combine(traced, known), t, y)
+    # batched (vmap): the scenario axis innermost (scenario_axis.py)
+    return scenario_axis.innermost(lambda traced, t, y: _step(eqx.combine(traced, known), t, y))(traced, t, y)
 
 
 def _step(design, t, y):
