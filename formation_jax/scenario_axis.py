@@ -100,12 +100,11 @@ def _fallback(eqn, vals, n):
 
 
 def _small_dot(eqn):
-    """A dot_general with at most 8 products per output entry and 512 per scenario (the
-    closed loop's 3 x 3 algebra), which `_dot_general` writes out elementwise."""
+    """A dot_general with at most 8 products per output entry (the closed loop's 3 x 3
+    algebra, for any number of vessels), which `_dot_general` writes out elementwise."""
     (lc, _), _ = eqn.params["dimension_numbers"]
     la = eqn.invars[0].aval
-    contracted = int(np.prod([la.shape[i] for i in lc], dtype=int))
-    return contracted <= 8 and contracted * int(np.prod(eqn.outvars[0].aval.shape, dtype=int)) <= 512
+    return int(np.prod([la.shape[i] for i in lc], dtype=int)) <= 8
 
 
 def _dot_general(eqn, lhs, rhs, n):
@@ -272,6 +271,12 @@ def evaluate(jaxpr, consts, args, n):
     return [read(v) for v in jaxpr.outvars]
 
 
+# The scenario axis goes last only if it is at least 1/SHORTEST of the largest batched input
+# per scenario: a fleet of 100 vessels in blocks of 16 scenarios ran at 0.8x with (100, 3, 16)
+# arrays against vmap's (16, 100, 3); 30 vessels at 1.1x (benchmarks/RESULTS.md).
+SHORTEST = 8
+
+
 def innermost(f):
     """f (a function of array pytrees, for one scenario) batched with the scenario axis last
     (module docstring). Same values as `jax.vmap(f)`; derivatives by f's own jvp."""
@@ -279,6 +284,11 @@ def innermost(f):
     def batched(axis_size, in_batched, *args):
         flat, tree = jax.tree_util.tree_flatten(args)
         flags = jax.tree_util.tree_leaves(in_batched)
+        largest = max((int(np.prod(np.shape(a)[1:], dtype=int)) for a, b in zip(flat, flags) if b), default=0)
+        if axis_size * SHORTEST < largest:  # a short scenario axis under large arrays: vmap's layout
+            axes = jax.tree_util.tree_unflatten(tree, [0 if b else None for b in flags])
+            out = jax.vmap(f, in_axes=tuple(axes), axis_size=axis_size)(*args)
+            return out, jax.tree_util.tree_map(lambda _: True, out)
         one = [jax.ShapeDtypeStruct(np.shape(a)[1:] if b else np.shape(a), jnp.result_type(a))
                for a, b in zip(flat, flags)]
         closed, out_shape = jax.make_jaxpr(lambda *leaves: f(*jax.tree_util.tree_unflatten(tree, leaves)),

@@ -142,3 +142,21 @@ def test_the_batched_program_keeps_the_scenario_axis_last():
     moved = [line for line in lines if "[4,3,64]" in line or "[64,4,3]" in line]
     assert len(moved) <= 4, moved
     assert " dot(" in hlo
+
+
+def test_a_short_scenario_axis_under_large_arrays_keeps_vmaps_layout():
+    """Two scenarios of (100, 3) arrays (2 * SHORTEST < 300): plain vmap, the same values and
+    the same compiled program as jax.vmap's (no product with the identity moving the inputs)."""
+    x = jnp.asarray(_rng(8).normal(size=(2, 100, 3)))
+    A = jnp.asarray(_rng(9).normal(size=(3, 3)))
+    f = jax.jit(jax.vmap(scenario_axis.innermost(_kinematics), in_axes=(0, None, None)))
+    _assert_same(f(x, A, 0.1), jax.vmap(_kinematics, in_axes=(0, None, None))(x, A, 0.1))
+    assert 2 * scenario_axis.SHORTEST < 300
+    g = jax.vmap(scenario_axis.innermost(_kinematics), in_axes=(0, None, None))
+    plain = jax.vmap(_kinematics, in_axes=(0, None, None))
+
+    def moved(fn, xs):  # the inputs moved scenario-last by a product with the 300 x 300 identity
+        return "f64[300,300]" in str(jax.make_jaxpr(fn)(xs, A, 0.1))
+
+    assert not moved(g, x) and not moved(plain, x)
+    assert moved(g, jnp.asarray(_rng(8).normal(size=(64, 100, 3))))  # a long scenario axis
