@@ -117,13 +117,15 @@ def step(design, t, y):
     tracing = any(_is_tracer(x) for x in jax.tree_util.tree_leaves((design, t, y)))
     traced, known = eqx.partition(design, _is_tracer if tracing else eqx.is_array)
     known = jax.tree_util.tree_map(lambda x: _Concrete(x) if eqx.is_array(x) else x, known)
-    return _step_jit(traced, known, t, y)
+    return _step_jit(traced, known, t, y, scenario_axis.wanted())
 
 
 @eqx.filter_jit
-def _step_jit(traced, known, t, y):
+def _step_jit(traced, known, t, y, innermost):
     known = jax.tree_util.tree_map(lambda x: x.value if isinstance(x, _Concrete) else x, known,
                                    is_leaf=lambda x: isinstance(x, _Concrete))
+    if not innermost:
+        return _step(eqx.combine(traced, known), t, y)
     # batched (vmap): the scenario axis innermost (scenario_axis.py)
     return scenario_axis.innermost(lambda traced, t, y: _step(eqx.combine(traced, known), t, y))(traced, t, y)
 
@@ -151,6 +153,19 @@ def evaluate(design, t, y) -> dict:
         "lyapunov": control.lyapunov,
         "lyapunov_rate_bound": control.lyapunov_rate_bound,
     }
+
+
+def evaluate_at(design, ts, ys) -> dict:
+    """`evaluate` at every saved time (ts (T,), ys leaves (T, ...)): vmapped over time with
+    vmap's own layout, a one-off evaluation (scenario_axis.scenario_first)."""
+    with scenario_axis.scenario_first():
+        return jax.vmap(lambda t, y: evaluate(design, t, y))(ts, ys)
+
+
+def observe_at(design, ts, ys) -> Observation:
+    """`observe` at every saved time (as `evaluate_at`)."""
+    with scenario_axis.scenario_first():
+        return jax.vmap(lambda t, y: observe(design, t, y))(ts, ys)
 
 
 def vector_field(design, t, y):

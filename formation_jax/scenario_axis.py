@@ -28,6 +28,8 @@ function in a `jax.custom_jvp` whose rule is the jvp of f itself: gradients, Jac
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import functools
 
 import jax
@@ -269,6 +271,26 @@ def evaluate(jaxpr, consts, args, n):
         for v, o in zip(eqn.outvars, outs):
             env[v] = o
     return [read(v) for v in jaxpr.outvars]
+
+
+_FIRST = contextvars.ContextVar("scenario_axis_first", default=False)
+
+
+@contextlib.contextmanager
+def scenario_first():
+    """While tracing inside this block, `closed_loop.step` batches with vmap's own layout: for
+    one-off evaluations (a run's signals at its output times), where tracing the layout rule
+    costs more than it saves."""
+    token = _FIRST.set(True)
+    try:
+        yield
+    finally:
+        _FIRST.reset(token)
+
+
+def wanted() -> bool:
+    """Whether a closed loop traced now should batch with the scenario axis last."""
+    return not _FIRST.get()
 
 
 # The scenario axis goes last only if it is at least 1/SHORTEST of the largest batched input

@@ -20,6 +20,8 @@ import numpy as np
 import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
+from .closed_loop import evaluate_at, observe_at
+
 # Vern6 / Vern7: Verner's efficient pairs (formation_jax/solvers/verner.py).
 EXPLICIT_SOLVERS = ("Tsit5", "Dopri5", "Dopri8", "Vern6", "Vern7", "Heun", "Bosh3")
 VERNER_SOLVERS = ("Vern6", "Vern7")
@@ -315,7 +317,8 @@ def observations(design, traj: Trajectory):
 
 @eqx.filter_jit
 def _observations_jit(design, ts, ys):
-    return jax.vmap(design.observe)(ts, ys)
+    return observe_at(design, ts, ys)
+
 
 
 _solve_jit = eqx.filter_jit(solve)
@@ -339,7 +342,7 @@ def signals(design, traj: Trajectory) -> dict:
 
 @eqx.filter_jit
 def _signals_jit(design, ts, ys):
-    return jax.vmap(design.evaluate)(ts, ys)
+    return evaluate_at(design, ts, ys)
 
 
 def failure_reason(traj) -> str:

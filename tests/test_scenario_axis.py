@@ -6,6 +6,8 @@ eager vmap goes through the same rules, per-scenario times included)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -160,3 +162,24 @@ def test_a_short_scenario_axis_under_large_arrays_keeps_vmaps_layout():
 
     assert not moved(g, x) and not moved(plain, x)
     assert moved(g, jnp.asarray(_rng(8).normal(size=(64, 100, 3))))  # a long scenario axis
+
+
+def test_one_off_evaluations_keep_vmaps_layout():
+    """closed_loop.evaluate_at (a run's signals at its output times) traces the closed loop under
+    scenario_first: vmap's own layout, no identity product moving the (3, 3) states; the same
+    vmap in a solve's place moves them; both give the same signals."""
+    from formation_jax import closed_loop
+    from formation_jax.cases import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "design1_case1.toml")
+    ts = jnp.linspace(0.0, 5.0, 64)
+    ys = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (64,) + np.shape(a)), sc.y0)
+
+    def moved(fn):
+        return "f64[9,9]" in str(jax.make_jaxpr(fn)(ts, ys))
+
+    assert not moved(lambda t, y: closed_loop.evaluate_at(sc.design, t, y))
+    assert moved(lambda t, y: jax.vmap(lambda tt, yy: closed_loop.evaluate(sc.design, tt, yy))(t, y))
+    a = closed_loop.evaluate_at(sc.design, ts, ys)
+    b = jax.vmap(lambda tt, yy: closed_loop.evaluate(sc.design, tt, yy))(ts, ys)
+    _assert_same(a["tau"], b["tau"])

@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..closed_loop import evaluate_at
 from ..simulate import IMPLICIT_SOLVERS, RESULT_NAMES, SolverSettings, solve
 
 
@@ -57,7 +58,7 @@ def inter_vessel_distance_min(eta):
 def default_summary(design, traj) -> dict:
     """Per-scenario scalars: final and max inf-norm of each of the design's error
     signals (ClassVar `error_signals`), and the minimum inter-vessel distance."""
-    sig = jax.vmap(design.evaluate)(traj.ts, traj.ys)
+    sig = evaluate_at(design, traj.ts, traj.ys)
     out = {"min_distance": inter_vessel_distance_min(traj.ys["eta"])}
     for name in design.error_signals:
         x = jnp.abs(sig[name]).reshape(sig[name].shape[0], -1)

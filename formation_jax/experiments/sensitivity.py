@@ -53,6 +53,7 @@ from ..config import ConfigError, parse_array
 from ..config.paths import format_index, format_path, lookup, set_path
 from ..parameters import apply, from_free, resolve, to_free
 from ..pipeline import SolveFailed
+from ..closed_loop import evaluate_at
 from ..simulate import SolverSettings, solve
 
 if TYPE_CHECKING:
@@ -73,7 +74,7 @@ def integrated_error(name: str):
     """Cost: trapezoidal integral over the saved times of |signal|^2 (e.g. "z", "q")."""
 
     def cost(design, traj):
-        sig = jax.vmap(design.evaluate)(traj.ts, traj.ys)[name]
+        sig = evaluate_at(design, traj.ts, traj.ys)[name]
         e2 = jnp.sum(sig.reshape(sig.shape[0], -1) ** 2, axis=1)
         return jnp.trapezoid(e2, traj.ts)
 

@@ -62,6 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import fault_case
+from ..closed_loop import evaluate_at
 from .reduce import max_where, mean_where, nearest_index, solved_rows
 from .safety import settle_time_after
 from .windows import after_start
@@ -72,7 +73,7 @@ NAN = jnp.nan
 def series(design, ts, xs) -> dict:
     """The states `xs` (leaves with a leading time axis) and every signal of
     `design.evaluate` at the output times `ts`, by name."""
-    sig = jax.vmap(design.evaluate)(ts, xs)
+    sig = evaluate_at(design, ts, xs)
     sig.pop("derivative", None)
     return {**xs, **sig}
 
