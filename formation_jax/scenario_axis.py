@@ -53,8 +53,6 @@ _CALLS = {"pjit": "jaxpr", "jit": "jaxpr", "closed_call": "call_jaxpr", "core_ca
           "custom_jvp_call": "call_jaxpr", "custom_vjp_call": "call_jaxpr", "remat": "jaxpr", "checkpoint": "jaxpr"}
 
 
-
-
 class _B:
     """A batched value: `x` with the scenario axis last (shape per scenario + (N,))."""
 
@@ -66,9 +64,7 @@ class _B:
 
 def _full(v, shape, n):
     """v as an array of the per-scenario `shape` + (n,)."""
-    if isinstance(v, _B):
-        return jnp.broadcast_to(v.x, tuple(shape) + (n,))
-    return jnp.broadcast_to(jnp.reshape(v, np.shape(v) + (1,)), tuple(shape) + (n,))
+    return jnp.broadcast_to(_with_axis(v), tuple(shape) + (n,))
 
 
 def _with_axis(v):
@@ -79,9 +75,12 @@ def _with_axis(v):
 def _last(a):
     """a (N, ...) as (..., N), computed once: a product with the identity (a dot op, which XLA
     neither fuses into nor duplicates into its consumers; a plain transpose would be redone,
-    as strided reads, in every fused loop that reads it)."""
+    as strided reads, in every fused loop that reads it). Integer, boolean and empty arrays
+    by a plain transpose."""
     shape = a.shape[1:]
     m = int(np.prod(shape, dtype=int))
+    if m == 0 or not jnp.issubdtype(a.dtype, jnp.floating):
+        return jnp.moveaxis(a, 0, -1)
     flat = jnp.reshape(a, (a.shape[0], m))
     out = lax.dot_general(jnp.eye(m, dtype=a.dtype), flat, (((1,), (1,)), ((), ())))
     return jnp.reshape(out, shape + (a.shape[0],))
@@ -127,14 +126,14 @@ def _dot_general(eqn, lhs, rhs, n):
         return _B(prod)
     # the contracted axes summed by slices (small products): elementwise, one fused loop,
     # no reduce op (XLA would lay the operand out with the summed axis minor: transposes)
-    k = nb + nl + nr
-    size = int(np.prod(prod.shape[k:-1], dtype=int))
+    free = nb + nl + nr
+    size = int(np.prod(prod.shape[free:-1], dtype=int))
     if size == 0:  # an empty contraction
-        return _B(jnp.zeros(prod.shape[:k] + prod.shape[-1:], prod.dtype))
-    prod = jnp.reshape(prod, prod.shape[:k] + (size, prod.shape[-1]))
+        return _B(jnp.zeros(prod.shape[:free] + prod.shape[-1:], prod.dtype))
+    prod = jnp.reshape(prod, prod.shape[:free] + (size, prod.shape[-1]))
     out = prod[..., 0, :]
-    for k in range(1, prod.shape[-2]):
-        out = out + prod[..., k, :]
+    for j in range(1, size):
+        out = out + prod[..., j, :]
     return _B(out)
 
 
@@ -155,42 +154,6 @@ def _elementwise_operands(name, vals, shape, n):
             continue
         args.append(jnp.broadcast_to(a, full) if name in ("select_n", "clamp", "add_any") else a)
     return args
-
-
-def _elementwise_operands(name, vals, shape, n):
-    """The operands of an elementwise primitive of per-scenario output `shape`, each with the
-    scenario axis last: lax broadcasts axes of size 1, so an unbatched operand gets a
-    trailing axis of 1 (select_n, clamp and add_any broadcast nothing: full shape); a
-    rank-0 operand of clamp or select_n stays as it is."""
-    full = tuple(shape) + (n,)
-    args = []
-    for v in vals:
-        if isinstance(v, _B):
-            a = v.x if v.x.ndim == len(shape) + 1 else _full(v, shape, n)
-        elif np.ndim(v) == len(shape):
-            a = jnp.reshape(v, np.shape(v) + (1,))
-        else:
-            args.append(v)
-            continue
-        args.append(jnp.broadcast_to(a, full) if name in ("select_n", "clamp", "add_any") else a)
-    return args
-
-
-def _known_right(L, R, nl, nr, nc, dtype):
-    """L (lf..., 1.. (nr), c..., N) times a matrix R (1.. (nl), rf..., c...) known at trace
-    time, summed over c: only R's nonzero entries are used, and a 1 multiplies nothing (so a
-    product with the identity is a copy)."""
-    L = jnp.reshape(L, L.shape[:nl] + (-1, L.shape[-1])) if nc else L[..., None, :]
-    R = np.reshape(R, R.shape[nl: nl + nr] + (-1,))
-    cols = []
-    for j in np.ndindex(*R.shape[:-1]):
-        acc = None
-        for c in np.flatnonzero(R[j]):
-            term = L[..., c, :].astype(dtype)
-            term = term if R[j + (c,)] == 1 else term * R[j + (c,)].astype(dtype)
-            acc = term if acc is None else acc + term
-        cols.append(jnp.zeros(L.shape[:nl] + L.shape[-1:], dtype) if acc is None else acc)
-    return jnp.reshape(jnp.stack(cols, axis=nl), L.shape[:nl] + R.shape[:-1] + L.shape[-1:])
 
 
 def _rule(eqn, vals, n):

@@ -183,3 +183,15 @@ def test_one_off_evaluations_keep_vmaps_layout():
     a = closed_loop.evaluate_at(sc.design, ts, ys)
     b = jax.vmap(lambda tt, yy: closed_loop.evaluate(sc.design, tt, yy))(ts, ys)
     _assert_same(a["tau"], b["tau"])
+
+
+def test_integer_and_boolean_inputs():
+    """A batched mask and an integer index (a fault's failed vessel) move by a plain transpose."""
+    x = jnp.asarray(_rng(10).normal(size=(N, 4, 3)))
+    mask = jnp.asarray(_rng(11).random(size=(N, 4)) > 0.5)
+    idx = jnp.arange(N) % 4
+
+    def f(x, mask, i):
+        return jnp.where(mask[:, None], x, 0.0) * (i + 1).astype(x.dtype), mask.astype(jnp.int32) + i
+
+    _assert_same(jax.jit(jax.vmap(scenario_axis.innermost(f)))(x, mask, idx), jax.vmap(f)(x, mask, idx))
