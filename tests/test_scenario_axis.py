@@ -195,3 +195,19 @@ def test_integer_and_boolean_inputs():
         return jnp.where(mask[:, None], x, 0.0) * (i + 1).astype(x.dtype), mask.astype(jnp.int32) + i
 
     _assert_same(jax.jit(jax.vmap(scenario_axis.innermost(f)))(x, mask, idx), jax.vmap(f)(x, mask, idx))
+
+
+def test_nested_vmaps_and_a_jvp_of_the_batch():
+    """vmap of vmap (a sweep of studies, devices x lanes): the inner one takes the rule, the
+    outer one batches its result; and a jvp through the batched call (forward sensitivities of
+    a batch) is f's own."""
+    r = _rng(12)
+    x = jnp.asarray(r.normal(size=(3, N, 4, 3)))
+    A = jnp.asarray(r.normal(size=(3, 3)))
+    g = scenario_axis.innermost(_kinematics)
+    inner = lambda f: jax.vmap(lambda xx: f(xx, A, 0.4))  # noqa: E731
+    _assert_same(jax.jit(jax.vmap(inner(g)))(x), jax.vmap(inner(_kinematics))(x))
+    dx = jnp.asarray(r.normal(size=x.shape[1:]))
+    got = jax.jvp(inner(g), (x[0],), (dx,))
+    want = jax.jvp(inner(_kinematics), (x[0],), (dx,))
+    _assert_same(got, want)
