@@ -20,9 +20,10 @@ first one's jaxpr (as one call in the program, which XLA inlines) instead of tra
 whole controller again: tracing the `run` computation of a Design 1 case went from 6.5 s
 to 1.6 s. The design's concrete arrays (a study's shared parameters, a design closed over
 by `jit`) stay concrete inside, as static values, so their structural zeros are still
-skipped at trace time (linalg3.entries). Batched (`vmap`: studies, sweeps, the signals
-at the output times), `step` runs with the scenario axis innermost (scenario_axis.py):
-the same per-scenario code, evaluated on (r, 3, N) arrays instead of vmap's (N, r, 3).
+skipped at trace time (linalg3.entries). Batched over scenarios (`vmap`: studies, sweeps,
+solve_many), `step` runs with the scenario axis innermost (scenario_axis.py): the same
+per-scenario code, evaluated on (r, 3, N) arrays instead of vmap's (N, r, 3). The one-off
+evaluations at a run's output times (`evaluate_at`, `observe_at`) keep vmap's layout.
 """
 
 from __future__ import annotations

@@ -48,7 +48,7 @@ _ELEMENTWISE = {
     "tanh", "xor", "shift_left", "shift_right_arithmetic", "shift_right_logical", "population_count",
 }
 _SAME_AXES = {"reduce_sum", "reduce_max", "reduce_min", "reduce_prod", "reduce_and", "reduce_or", "argmax", "argmin",
-              "squeeze", "expand_dims", "cumsum", "cumprod", "cummax", "cummin", "cumlogsumexp"}
+              "squeeze", "cumsum", "cumprod", "cummax", "cummin", "cumlogsumexp"}
 _CALLS = {"pjit": "jaxpr", "jit": "jaxpr", "closed_call": "call_jaxpr", "core_call": "call_jaxpr",
           "custom_jvp_call": "call_jaxpr", "custom_vjp_call": "call_jaxpr", "remat": "jaxpr", "checkpoint": "jaxpr"}
 
@@ -166,7 +166,7 @@ def _rule(eqn, vals, n):
         inner = p[_CALLS[name]]
         closed = inner if isinstance(inner, jex_core.ClosedJaxpr) else jex_core.ClosedJaxpr(inner, ())
         return evaluate(closed.jaxpr, closed.consts, vals, n)
-    (x,) = vals[:1]
+    x = vals[0]
     if name == "broadcast_in_dim":
         if not isinstance(x, _B):
             return [_B(_full(eqn.primitive.bind(x, *vals[1:], **p), p["shape"], n))]
@@ -257,7 +257,7 @@ def wanted() -> bool:
 
 
 # The scenario axis goes last only if it is at least 1/SHORTEST of the largest batched input
-# per scenario: a fleet of 100 vessels in blocks of 16 scenarios ran at 0.8x with (100, 3, 16)
+# per scenario: a fleet of 100 vessels in blocks of 16 scenarios ran at 0.7-0.8x with (100, 3, 16)
 # arrays against vmap's (16, 100, 3); 30 vessels at 1.1x (benchmarks/RESULTS.md).
 SHORTEST = 8
 

@@ -320,7 +320,6 @@ def _observations_jit(design, ts, ys):
     return observe_at(design, ts, ys)
 
 
-
 _solve_jit = eqx.filter_jit(solve)
 
 
