@@ -42,7 +42,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .closed_loop import Observation, evaluate_at, observe_at
+from .closed_loop import Observation, evaluate_and_observe_at
 from .outcomes import Outcomes, trajectory_and_outcomes
 from .simulate import SolverSettings, Trajectory
 
@@ -86,9 +86,8 @@ def _solve_and_signals(design, y0, ts, settings):
     # implicit solvers too: their Newton iteration runs on the closed loop's state alone
     # (outcomes.StatesApart), so the outcome integrals leave the steps unchanged
     traj, outcomes = trajectory_and_outcomes(design, y0, ts, settings)
-    sig = evaluate_at(design, traj.ts, traj.ys)
+    sig, obs = evaluate_and_observe_at(design, traj.ts, traj.ys)
     sig.pop("derivative", None)
-    obs = observe_at(design, traj.ts, traj.ys)
     # plain dicts and tuples only: the exported function's output tree must serialize (the
     # trajectory without diffrax's result item, whose code it keeps, and the wall time)
     trajectory = {k: v for k, v in _fields(traj).items() if k not in ("result", "wall_time")}

@@ -144,7 +144,11 @@ def _step(design, t, y):
 
 def evaluate(design, t, y) -> dict:
     """Every signal of the closed loop at (t, y): the derivative and the diagnostics."""
-    control, tau, derivative, at_limit = step(design, t, y)
+    return signals_of(*step(design, t, y))
+
+
+def signals_of(control, tau, derivative, at_limit) -> dict:
+    """`evaluate`'s signals from one `step` (its four results)."""
     return {
         "derivative": derivative,
         "tau": tau,
@@ -167,6 +171,18 @@ def observe_at(design, ts, ys) -> Observation:
     """`observe` at every saved time (as `evaluate_at`)."""
     with scenario_axis.scenario_first():
         return jax.vmap(lambda t, y: observe(design, t, y))(ts, ys)
+
+
+def evaluate_and_observe_at(design, ts, ys) -> tuple[dict, Observation]:
+    """`evaluate`'s signals and the `observe`d Observation at every saved time, from one
+    evaluation of the loop per time (as `evaluate_at`; XLA did not merge two separate ones)."""
+
+    def one(t, y):
+        control, tau, derivative, at_limit = step(design, t, y)
+        return signals_of(control, tau, derivative, at_limit), observation(control, at_limit, y)
+
+    with scenario_axis.scenario_first():
+        return jax.vmap(one)(ts, ys)
 
 
 def vector_field(design, t, y):

@@ -65,13 +65,6 @@ def _sample(design, t, x):
     return sync, _pair_distances(x["eta"]), jnp.max(limit)
 
 
-def _sample_observed(design, t, x):
-    """_sample and the closed_loop.Observation at an output time (one evaluation of the loop)."""
-    control, _, _, limit = closed_loop.step(design, t, x)
-    sync, _ = design.quadratic_errors(control.signals)
-    return (sync, _pair_distances(x["eta"]), jnp.max(limit)), closed_loop.observation(control, limit, x)
-
-
 # The velocity leaves of the closed loop's state whose |.| enters the damping (B.3): the
 # real vessels' nu (plant and tracking laws) and, for Design 2, the virtual vessels' nu_v.
 VELOCITIES = ("nu", "nu_v")
@@ -186,8 +179,9 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     the plain solve (docs/sensitivity.md). A Rosenbrock solver always forms its Jacobian and
     LU on the closed loop's state alone (`states_apart`), on both paths.
 
-    observe=True: the closed_loop.Observation at the output times is kept as well (in
-    place of the trajectory; a study's safety metrics, metrics/safety.py).
+    observe=True: the closed_loop.Observation at the output times and the series of the
+    per-design metrics (metrics.scenario.series) are kept (in place of the trajectory; a
+    study's metrics).
     window_faults: the fault chain whose window weights the smooth peak (default the
     design's own; a study's healthy twin is weighted by its faulty scenario's window)."""
     ts = jnp.asarray(ts, dtype=float)
@@ -213,9 +207,15 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
         # The Observation is evaluated on the saved states after the solve, vmapped over the
         # output times. Evaluated inside it through SaveAt(fn=...) it gives the same values
         # but, under a study's vmap, runs the closed loop for every lane at every save
-        # iteration of the slowest lane (benchmarks/RESULTS.md, "The study gap").
+        # iteration of the slowest lane (benchmarks/RESULTS.md, "The study gap"). The same
+        # evaluations give the per-design metrics' series (one evaluation per output time,
+        # not two: XLA did not merge them, and the second cost 30 % of a study's block).
         saved, (acc, (sync_T, path_T), x_T) = sol.ys
-        (sync_t, dist_t, limit_t), xs = jax.vmap(lambda t, x: _sample_observed(design, t, x))(ts, saved)
+        sig, obs = closed_loop.evaluate_and_observe_at(design, ts, saved)
+        sig.pop("derivative")
+        sync_t = jax.vmap(lambda s: design.quadratic_errors(s)[0])(sig)
+        dist_t, limit_t = jax.vmap(_pair_distances)(saved["eta"]), obs.at_limit
+        xs = (obs, {**saved, **sig})
     else:
         ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
     acc, sync_T, path_T = acc[-1], sync_T[-1], path_T[-1]
@@ -242,13 +242,15 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
 
 
 def solve_observed(design, y0, ts, settings, window_faults=None):
-    """(Outcomes, closed_loop.Observation series at ts, final state, diffrax solution) of
-    one solve, on the run path's steps (an implicit solver's accumulators solved apart,
-    as `trajectory_and_outcomes`): what a study keeps of a scenario. Pure (vmap it)."""
-    out, obs, sol = _solve(design, y0, ts, settings, None, False, observe=True, window_faults=window_faults,
-                           decouple=settings.solver in IMPLICIT_SOLVERS)
+    """(Outcomes, closed_loop.Observation series at ts, series, final state, diffrax
+    solution) of one solve, on the run path's steps (an implicit solver's accumulators
+    solved apart, as `trajectory_and_outcomes`): what a study keeps of a scenario. The
+    series is metrics.scenario.series's (the states and every signal at ts), from the same
+    evaluations as the Observations. Pure (vmap it)."""
+    out, (obs, series), sol = _solve(design, y0, ts, settings, None, False, observe=True,
+                                     window_faults=window_faults, decouple=settings.solver in IMPLICIT_SOLVERS)
     final = jax.tree_util.tree_map(lambda x: x[-1], sol.ys[1][2])
-    return out, obs, final, sol
+    return out, obs, series, final, sol
 
 
 def solve_outcomes(design, y0, ts, settings, adjoint=None, kink_eps=0.0) -> Outcomes:

@@ -289,13 +289,13 @@ def solve_summary(design, y0, ts, settings: SolverSettings = SolverSettings(), s
     window_faults = None if healthy_of is None else healthy_of.faults
     if healthy_of is not None and window is None:
         window = fault_window(healthy_of.faults)
-    outcomes, obs, final, sol = solve_observed(design, y0, ts, settings, window_faults=window_faults)
+    outcomes, obs, series, final, sol = solve_observed(design, y0, ts, settings, window_faults=window_faults)
     ok = outcomes.success & all_finite(final) & all_finite(obs.min_distance)
     conv = converge(ts, obs, coordination_threshold, path_threshold)
     extra = {}
     if report is not None:
         name, options = report
-        extra = per_design.design_metrics(name, design, options, ts, per_design.series(design, ts, sol.ys[0]), conv)
+        extra = per_design.design_metrics(name, design, options, ts, series, conv)
     return RunSummary(
         success=ok,
         result=sol.result,
