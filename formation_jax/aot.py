@@ -42,8 +42,8 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .closed_loop import Observation, evaluate_and_observe_at
-from .outcomes import Outcomes, trajectory_and_outcomes
+from .closed_loop import Observation
+from .outcomes import Outcomes, observed_run
 from .simulate import SolverSettings, Trajectory
 
 _VERSIONED = ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "lineax")
@@ -85,9 +85,7 @@ def _key(name: str, treedef, leaves, settings: SolverSettings, extra: str = "") 
 def _solve_and_signals(design, y0, ts, settings):
     # implicit solvers too: their Newton iteration runs on the closed loop's state alone
     # (outcomes.StatesApart), so the outcome integrals leave the steps unchanged
-    traj, outcomes = trajectory_and_outcomes(design, y0, ts, settings)
-    sig, obs = evaluate_and_observe_at(design, traj.ts, traj.ys)
-    sig.pop("derivative", None)
+    traj, outcomes, sig, obs = observed_run(design, y0, ts, settings)
     # plain dicts and tuples only: the exported function's output tree must serialize (the
     # trajectory without diffrax's result item, whose code it keeps, and the wall time)
     trajectory = {k: v for k, v in _fields(traj).items() if k not in ("result", "wall_time")}

@@ -164,8 +164,8 @@ def states_apart(solver):
     return eqx.tree_at(lambda s: s.root_finder, solver, StatesApart(rf, rf.rtol, rf.atol, rf.norm))
 
 
-def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, kink_eps=0.0, decouple=False,
-           observe=False, window_faults=None):
+def _solve(design, y0, ts, settings, adjoint, progress=False, kink_eps=0.0, decouple=False, observe=False,
+           window_faults=None):
     """kink_eps > 0: the slopes sign_eps(nu) of the smooth |nu| (`kink_indicator`) are
     integrated as extra states and enter the step-size controller's error norm, so the steps
     resolve every passage of a velocity through |nu| < eps. The primal barely notices those
@@ -173,15 +173,18 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     equations do: their Jacobian holds sign_eps(nu), which jumps from -1 to 1 there
     (docs/sensitivity.md, "Design 2").
 
-    decouple=True (the run path with an implicit solver, `trajectory_and_outcomes`): the
+    decouple=True (the run path with an implicit solver, `observed_run`): the
     implicit stages' Newton iteration runs on the closed loop's state alone and the
     accumulators' stages are solved for after it (`StatesApart`), so the steps are those of
     the plain solve (docs/sensitivity.md). A Rosenbrock solver always forms its Jacobian and
     LU on the closed loop's state alone (`states_apart`), on both paths.
 
-    observe=True: the closed_loop.Observation at the output times and the series of the
-    per-design metrics (metrics.scenario.series) are kept (in place of the trajectory; a
-    study's metrics).
+    observe=True: the states at the output times are saved, and the closed_loop.Observation
+    and every signal of closed_loop.evaluate (but the derivative) are evaluated on them
+    after the solve, one evaluation of the loop per output time: (Observation, signals) in
+    place of the trajectory's samples (a run, `observed_run`; a study, `solve_observed`).
+    observe=False (the gradient path): only the samples the outcome metrics need, inside
+    the solve through SaveAt(fn=...).
     window_faults: the fault chain whose window weights the smooth peak (default the
     design's own; a study's healthy twin is weighted by its faulty scenario's window)."""
     ts = jnp.asarray(ts, dtype=float)
@@ -192,8 +195,7 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
     def at_ts(t, Y, args):
         if observe:  # the state only; observed after the solve (below)
             return Y["x"]
-        s = _sample(design, t, Y["x"])
-        return (s, Y["x"]) if keep_trajectory else (s, None)
+        return _sample(design, t, Y["x"])
 
     def at_end(t, Y, args):
         control, _, _, _ = closed_loop.step(design, t, Y["x"])
@@ -215,9 +217,10 @@ def _solve(design, y0, ts, settings, adjoint, keep_trajectory, progress=False, k
         sig.pop("derivative")
         sync_t = jax.vmap(lambda s: design.quadratic_errors(s)[0])(sig)
         dist_t, limit_t = jax.vmap(_pair_distances)(saved["eta"]), obs.at_limit
-        xs = (obs, {**saved, **sig})
+        xs = (obs, sig)
     else:
-        ((sync_t, dist_t, limit_t), xs), (acc, (sync_T, path_T), x_T) = sol.ys
+        (sync_t, dist_t, limit_t), (acc, (sync_T, path_T), x_T) = sol.ys
+        xs = None
     acc, sync_T, path_T = acc[-1], sync_T[-1], path_T[-1]
     w = after_fault_weight(design.faults if window_faults is None else window_faults, ts)
     peak = smooth_peak(sync_t, w)
@@ -247,17 +250,17 @@ def solve_observed(design, y0, ts, settings, window_faults=None):
     solved apart, as `trajectory_and_outcomes`): what a study keeps of a scenario. The
     series is metrics.scenario.series's (the states and every signal at ts), from the same
     evaluations as the Observations. Pure (vmap it)."""
-    out, (obs, series), sol = _solve(design, y0, ts, settings, None, False, observe=True,
-                                     window_faults=window_faults, decouple=settings.solver in IMPLICIT_SOLVERS)
+    out, (obs, sig), sol = _solve(design, y0, ts, settings, None, observe=True, window_faults=window_faults,
+                                  decouple=settings.solver in IMPLICIT_SOLVERS)
     final = jax.tree_util.tree_map(lambda x: x[-1], sol.ys[1][2])
-    return out, obs, series, final, sol
+    return out, obs, {**sol.ys[0], **sig}, final, sol
 
 
 def solve_outcomes(design, y0, ts, settings, adjoint=None, kink_eps=0.0) -> Outcomes:
     """The Outcomes of one solve, nothing of the trajectory kept. Pure: jit, vmap, grad,
     jacfwd (with adjoint=diffrax.ForwardMode()) pass through it. kink_eps > 0: the steps
     also resolve the smooth |nu| of (B.3) (`_solve`; the gradient path uses it)."""
-    return _solve(design, y0, ts, settings, adjoint, False, kink_eps=kink_eps)[0]
+    return _solve(design, y0, ts, settings, adjoint, kink_eps=kink_eps)[0]
 
 
 def simulate_outcomes(design, y0, ts, settings, progress: bool = False):
@@ -273,11 +276,18 @@ def simulate_outcomes(design, y0, ts, settings, progress: bool = False):
 
 
 def trajectory_and_outcomes(design, y0, ts, settings, progress=False):
-    """(simulate.Trajectory, Outcomes) of one solve. Pure; `simulate_outcomes` jits it and
-    `aot` exports it."""
+    """(simulate.Trajectory, Outcomes) of one solve. Pure; `simulate_outcomes` jits it."""
+    return observed_run(design, y0, ts, settings, progress)[:2]
+
+
+def observed_run(design, y0, ts, settings, progress=False):
+    """(simulate.Trajectory, Outcomes, every signal of closed_loop.evaluate but the derivative,
+    closed_loop.Observation series) of one solve, the signals and Observations at ts from one
+    evaluation of the loop per output time after the solve (what `run` keeps; `aot` exports
+    it). Pure."""
     implicit = settings.solver in IMPLICIT_SOLVERS  # Rosenbrock solvers: always apart (`_solve`)
-    out, xs, sol = _solve(design, y0, ts, settings, None, True, progress, decouple=implicit)
-    return Trajectory.from_solution(sol, ts, xs), out
+    out, (obs, sig), sol = _solve(design, y0, ts, settings, None, progress, decouple=implicit, observe=True)
+    return Trajectory.from_solution(sol, ts, sol.ys[0]), out, sig, obs
 
 
 _simulate_jit = eqx.filter_jit(trajectory_and_outcomes)
