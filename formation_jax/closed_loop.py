@@ -23,7 +23,8 @@ by `jit`) stay concrete inside, as static values, so their structural zeros are 
 skipped at trace time (linalg3.entries). Batched over scenarios (`vmap`: studies, sweeps,
 solve_many), `step` runs with the scenario axis innermost (scenario_axis.py): the same
 per-scenario code, evaluated on (r, 3, N) arrays instead of vmap's (N, r, 3). The one-off
-evaluations at a run's output times (`evaluate_at`, `observe_at`) keep vmap's layout.
+evaluations at the output times (`evaluate_at`, `observe_at`, and `evaluate_and_observe_at`,
+which a run and a study scenario use: both from one `step` per time) keep vmap's layout.
 """
 
 from __future__ import annotations

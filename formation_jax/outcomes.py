@@ -247,7 +247,7 @@ def _solve(design, y0, ts, settings, adjoint, progress=False, kink_eps=0.0, deco
 def solve_observed(design, y0, ts, settings, window_faults=None):
     """(Outcomes, closed_loop.Observation series at ts, series, final state, diffrax
     solution) of one solve, on the run path's steps (an implicit solver's accumulators
-    solved apart, as `trajectory_and_outcomes`): what a study keeps of a scenario. The
+    solved apart, as `observed_run`): what a study keeps of a scenario. The
     series is metrics.scenario.series's (the states and every signal at ts), from the same
     evaluations as the Observations. Pure (vmap it)."""
     out, (obs, sig), sol = _solve(design, y0, ts, settings, None, observe=True, window_faults=window_faults,
