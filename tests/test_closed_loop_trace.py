@@ -107,3 +107,42 @@ def test_a_studys_constants_are_known_inside_its_traced_block():
     np.testing.assert_array_equal(m, np.diag([1.0, 2.0, 3.0]))
     assert v is None
     np.testing.assert_allclose(np.asarray(out), np.tile([1.0, 2.0, 3.0], (4, 1)))
+
+
+def _step_calls_over_times(jaxpr, T):
+    """The calls of closed_loop._step_jit outside any loop whose results carry a leading axis
+    of length T (an evaluation vmapped over the output times)."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name in ("while", "scan", "cond"):
+            continue
+        if eqn.params.get("name") == "_step_jit":
+            n += any(v.aval.shape[:1] == (T,) for v in eqn.outvars)
+            continue
+        for p in eqn.params.values():
+            for sub in p if isinstance(p, (tuple, list)) else (p,):
+                if isinstance(sub, jax.extend.core.ClosedJaxpr):
+                    n += _step_calls_over_times(sub.jaxpr, T)
+                elif isinstance(sub, jax.extend.core.Jaxpr):
+                    n += _step_calls_over_times(sub, T)
+    return n
+
+
+def test_a_run_and_a_study_scenario_evaluate_the_loop_once_per_output_time():
+    """`run`'s exported computation (outcomes.observed_run) and a study scenario's summary with
+    its per-design metrics (simulate.solve_summary) take the signals, the Observations and the
+    outcome samples at the output times from one evaluation of the loop per time (before: two
+    for a study scenario, two after the solve and one inside it for a run)."""
+    from formation_jax import outcomes, simulate
+
+    sc = _scenario()
+    T = len(sc.ts)
+    run = jax.make_jaxpr(lambda d, y: outcomes.observed_run(d, y, sc.ts, sc.settings))(sc.design, sc.y0)
+    study = jax.make_jaxpr(lambda d, y: simulate.solve_summary(d, y, sc.ts, sc.settings,
+                                                               report=(sc.design_name, dict(sc.options))))(sc.design, sc.y0)
+    assert _step_calls_over_times(run.jaxpr, T) == 1
+    assert _step_calls_over_times(study.jaxpr, T) == 1
+    # the count sees the separate evaluations the run had before this change
+    two = jax.make_jaxpr(lambda d, y: (closed_loop.evaluate_at(d, sc.ts, y), closed_loop.observe_at(d, sc.ts, y)))(
+        sc.design, jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (T,) + jnp.shape(x)), sc.y0))
+    assert _step_calls_over_times(two.jaxpr, T) == 2
