@@ -4,8 +4,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 python3 -m pip install --quiet --disable-pip-version-check -e ".[test]"
 export FORMATION_JAX_CACHE="${FORMATION_JAX_CACHE:-$HOME/.cache/formation_jax/jax}"
-# Two workers on the two cores (pytest-xdist), each test module on one worker (its
-# module-scoped solves computed once), in the order tests/conftest.py gives; the heavy
-# gradient-convergence tests are left out unless asked for: bash scripts/test.sh -m heavy
-# (a later -m wins).
-python3 -m pytest -p no:cacheprovider -n 2 --dist loadscope --no-loadscope-reorder -m "not heavy" "$@"
+# Two workers on the two cores (pytest-xdist); the heavy gradient-convergence tests are
+# left out unless asked for: bash scripts/test.sh -m heavy (a later -m wins).
+python3 -m pytest -p no:cacheprovider -n 2 --dist loadgroup -m "not heavy" "$@"

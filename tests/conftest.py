@@ -20,25 +20,23 @@ jax.config.update("jax_compilation_cache_dir", os.path.abspath(_cache))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
-# Under pytest-xdist (scripts/test.sh: two workers, `--dist loadscope --no-loadscope-reorder`):
-# each module runs on one worker, so its module-scoped fixtures (a whole study, a pair of
-# subprocesses, the solves of a thesis case) are computed once. Spread test by test
-# (`--dist loadgroup`), a module's tests landed on both workers and its fixtures were
-# computed twice, and each switch between modules cleared the compiled programs once more:
-# 1565 against 1451 user-s for the default suite (benchmarks/RESULTS.md). Most other
-# fixtures solve through the exported, disk-cached run (formation_jax.aot) or JAX's
-# persistent cache, which the two workers share. The longest modules are sent first
-# (longest first, as measured in a cold suite), so that none of them is left for the end.
-_FIRST = ("test_chapter4", "test_montecarlo_study", "test_rosenbrock", "test_notebooks", "test_faults",
-          "test_vector_field_oracle", "test_sensitivity", "test_scenario_metrics", "test_design3_cases",
-          "test_design1_cases", "test_design2_cases", "test_rare", "test_batching", "test_worst",
-          "test_design1_lyapunov", "test_aot", "test_sensitivity_cli", "test_design2_oracles", "test_cli")
+# Under pytest-xdist (scripts/test.sh: two workers, `--dist loadgroup`): the modules whose
+# module-scoped fixture is a whole study or a pair of subprocesses run on one worker (their
+# fixture computed once); the rest are spread test by test. Most other fixtures solve through
+# the exported, disk-cached run (formation_jax.aot) or JAX's persistent cache, which the two
+# workers share. The longest tests are sent first so that none of them is left for the end.
+_ONE_WORKER = {"test_aot", "test_montecarlo_study"}
+_FIRST = ("test_sensitivity", "test_notebooks", "test_chapter4", "test_design3_cases", "test_sensitivity_cli",
+          "test_montecarlo_study")
 
 
 def pytest_collection_modifyitems(config, items):
     def module(item):
         return item.module.__name__.rsplit(".", 1)[-1]
 
+    for item in items:
+        if module(item) in _ONE_WORKER:
+            item.add_marker(pytest.mark.xdist_group(module(item)))
     items.sort(key=lambda it: _FIRST.index(module(it)) if module(it) in _FIRST else len(_FIRST))
 
 
