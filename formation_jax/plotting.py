@@ -105,14 +105,15 @@ def speeds(nu, t, labels=None, title_prefix=""):
 
 def path_xy(path, theta, n=800):
     """Points of the path for plotting: one period of a periodic path, else the
-    visited theta range with a margin."""
-    import jax
+    visited theta range with a margin (one compiled evaluation, paths.sample: vmapped
+    eagerly, its dozen operations compiled one by one, ~0.2 s of a first run)."""
+    from .paths import sample
 
     lo, hi = path.sample_range()
     th = np.asarray(theta)
     if not path.periodic or hi - lo < np.ptp(th):
         lo, hi = th.min() - 0.1 * max(np.ptp(th), 100.0), th.max() + 0.1 * max(np.ptp(th), 100.0)
-    return np.asarray(jax.vmap(path.position)(np.linspace(lo, hi, n)))
+    return np.asarray(sample(path, "position", np.linspace(lo, hi, n)))
 
 
 # The error norms' labels (matplotlib mathtext); the entries mix positions [m] and headings [rad].
