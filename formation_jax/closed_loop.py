@@ -161,22 +161,11 @@ def signals_of(control, tau, derivative, at_limit) -> dict:
     }
 
 
-def evaluate_at(design, ts, ys) -> dict:
-    """`evaluate` at every saved time (ts (T,), ys leaves (T, ...)): vmapped over time with
-    vmap's own layout, a one-off evaluation (scenario_axis.scenario_first)."""
-    with scenario_axis.scenario_first():
-        return jax.vmap(lambda t, y: evaluate(design, t, y))(ts, ys)
-
-
-def observe_at(design, ts, ys) -> Observation:
-    """`observe` at every saved time (as `evaluate_at`)."""
-    with scenario_axis.scenario_first():
-        return jax.vmap(lambda t, y: observe(design, t, y))(ts, ys)
-
-
 def evaluate_and_observe_at(design, ts, ys) -> tuple[dict, Observation]:
-    """`evaluate`'s signals and the `observe`d Observation at every saved time, from one
-    evaluation of the loop per time (as `evaluate_at`; XLA did not merge two separate ones)."""
+    """`evaluate`'s signals and the `observe`d Observation at every saved time (ts (T,), ys
+    leaves (T, ...)), from one evaluation of the loop per time (XLA did not merge two
+    separate ones): vmapped over time with vmap's own layout, a one-off evaluation
+    (scenario_axis.scenario_first). Inside a trace, what a caller does not use is left out."""
 
     def one(t, y):
         control, tau, derivative, at_limit = step(design, t, y)
@@ -184,6 +173,16 @@ def evaluate_and_observe_at(design, ts, ys) -> tuple[dict, Observation]:
 
     with scenario_axis.scenario_first():
         return jax.vmap(one)(ts, ys)
+
+
+def evaluate_at(design, ts, ys) -> dict:
+    """`evaluate` at every saved time (`evaluate_and_observe_at`'s signals)."""
+    return evaluate_and_observe_at(design, ts, ys)[0]
+
+
+def observe_at(design, ts, ys) -> Observation:
+    """`observe` at every saved time (`evaluate_and_observe_at`'s Observations)."""
+    return evaluate_and_observe_at(design, ts, ys)[1]
 
 
 def vector_field(design, t, y):
