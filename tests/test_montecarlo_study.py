@@ -400,6 +400,28 @@ def test_wilson_interval_values():
     assert wilson_interval(5, 10) == pytest.approx((0.23659, 0.76341), abs=1e-5)
 
 
+@pytest.mark.unit
+def test_spearman_equals_scipys_with_ties_and_nans():
+    """The report's rank correlation (statistics.spearman, NumPy only) against
+    scipy.stats.spearmanr on the finite pairs: ties (a rounded column), NaNs left out, a
+    perfectly monotone pair, and the nan cases (fewer than 3 pairs, a constant column)."""
+    from scipy.stats import spearmanr
+
+    from formation_jax.experiments.statistics import ranks, spearman
+
+    rng = np.random.default_rng(3)
+    x = np.round(rng.normal(size=200), 1)  # many ties
+    y = x ** 3 + rng.normal(scale=0.5, size=200)
+    y[[5, 17]] = np.nan
+    x[40] = np.inf
+    ok = np.isfinite(x) & np.isfinite(y)
+    assert spearman(x, y) == pytest.approx(spearmanr(x[ok], y[ok]).statistic, rel=1e-12)
+    assert 0.5 < spearman(x, y) < 1.0
+    assert ranks([3.0, 1.0, 3.0, 2.0]).tolist() == [3.5, 1.0, 3.5, 2.0]
+    assert spearman(np.arange(10.0), np.exp(np.arange(10.0))) == pytest.approx(1.0, abs=1e-15)
+    assert np.isnan(spearman([1.0, 2.0], [2.0, 1.0])) and np.isnan(spearman(np.ones(5), np.arange(5.0)))
+
+
 def test_collision_rate_known_answers(reference, tmp_path):
     cfg = reference[0]
     # safety distance above the formation spacing (80 m): every scenario collides

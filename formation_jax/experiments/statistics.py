@@ -31,12 +31,22 @@ def rate(flags) -> dict:
     return {"n": n, "k": k, "rate": k / n if n else float("nan"), "lo": lo, "hi": hi}
 
 
-def spearman(x, y) -> float:
-    """Rank correlation of x and y over the entries where both are finite (nan if < 3 or constant)."""
-    from scipy.stats import spearmanr
+def ranks(a) -> np.ndarray:
+    """The ranks 1..n of the entries of a, tied entries given the mean of their ranks."""
+    a = np.asarray(a, float)
+    order = np.argsort(a, kind="mergesort")
+    r = np.empty(a.size)
+    r[order] = np.arange(1, a.size + 1)
+    _, group, count = np.unique(a, return_inverse=True, return_counts=True)
+    return (np.bincount(group, weights=r) / count)[group]
 
+
+def spearman(x, y) -> float:
+    """Rank correlation of x and y over the entries where both are finite (nan if < 3 or
+    constant): the Pearson correlation of their ranks, ties averaged (scipy's spearmanr,
+    without importing scipy.stats: ~0.9 s of a study command)."""
     x, y = np.asarray(x, float), np.asarray(y, float)
     ok = np.isfinite(x) & np.isfinite(y)
     if ok.sum() < 3 or np.ptp(x[ok]) == 0 or np.ptp(y[ok]) == 0:
         return float("nan")
-    return float(spearmanr(x[ok], y[ok]).statistic)
+    return float(np.corrcoef(ranks(x[ok]), ranks(y[ok]))[0, 1])
