@@ -71,7 +71,10 @@ def _code_identity() -> str:
     return h.hexdigest()
 
 
-def _key(name: str, treedef, leaves, settings: SolverSettings, extra: str = "") -> str:
+def structure_key(name: str, treedef, leaves, settings: SolverSettings, extra: str = "") -> str:
+    """The cache key of what `name` computes for one structure: this package's source and
+    numerical stack (`_code_identity`), the pytree structure with its static fields, the
+    leaves' shapes and dtypes, the solver settings and `extra`; never the values."""
     h = hashlib.sha256(_code_identity().encode())
     h.update(name.encode())
     h.update(extra.encode())
@@ -107,7 +110,8 @@ class Solved:
     from_cache: bool
 
 
-def _write_atomic(path: Path, data: bytes):
+def write_atomic(path: Path, data: bytes):
+    """A cache file written whole (a temporary file beside it, then renamed over it)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name, dir=path.parent)
     with os.fdopen(fd, "wb") as fh:
@@ -124,7 +128,7 @@ def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = 
     if jax.tree_util.tree_leaves(static):
         raise ValueError("exported: the static part must be structure only (every leaf an array)")
     folder = (folder or cache_root()) / "exported"
-    key = _key(name, treedef, leaves, settings, key)
+    key = structure_key(name, treedef, leaves, settings, key)
     path = folder / f"{name}-{key}.bin"
     if path in _LOADED:
         return _LOADED[path], True
@@ -140,7 +144,7 @@ def exported(name, fn, static, leaves, treedef, settings, folder: Path | None = 
 
     specs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
     exp = jax.export.export(jax.jit(flat))(*specs)
-    _write_atomic(path, bytes(exp.serialize()))
+    write_atomic(path, bytes(exp.serialize()))
     _LOADED[path] = exp
     return exp, False
 

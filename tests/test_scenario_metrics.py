@@ -3,6 +3,7 @@ and a study's or sweep's table. Unit tests of the definitions on hand-made serie
 Designs 2 (with a blackout) and 3 the row a study computes inside its solve against the
 single run's metrics.json (Design 1's is in test_montecarlo_study, through the commands)."""
 
+import json
 import types
 from pathlib import Path
 
@@ -127,6 +128,36 @@ def test_design1_study_config_has_its_columns():
     cols = per_design.column_names(sc)
     assert cols == ["U_d_final", "max_abs_sway_1", "max_abs_sway_2", "max_abs_sway_3", "path_speed_mean_window",
                     "surge_final_1", "surge_final_2", "surge_final_3", "theta_rate_error_final", "z_pos_inf_initial"]
+
+
+@pytest.mark.unit
+def test_column_shapes_are_traced_once_per_structure_then_read_from_the_cache(tmp_path, monkeypatch):
+    """The per-design metrics' shapes are traced once per structure and kept in the cache
+    folder: a later Scenario of the same structure with other values (another process: the
+    in-memory cache cleared) reads them without a trace; other [report] options are another
+    key (traced again), and a damaged file is traced again and rewritten."""
+    monkeypatch.setenv("FORMATION_JAX_CACHE", str(tmp_path))
+    cfg = ROOT / "configs" / "design1_case1.toml"
+    sc = load_scenario(cfg)
+    traced = per_design._trace_shapes(sc)
+    assert per_design.metric_shapes(sc) == traced and traced["surge_final"] == (3,)
+    (stored,) = (tmp_path / "shapes").glob("*.json")
+
+    def refuse(sc):
+        raise AssertionError("traced again")
+
+    traced_for = per_design._trace_shapes
+    per_design._SHAPES.clear()
+    monkeypatch.setattr(per_design, "_trace_shapes", refuse)
+    other_values = load_scenario(cfg, ["gains.K_d=[1e5, 1e5, 2e7]", "initial.theta=5.0"])
+    assert per_design.metric_shapes(other_values) == traced
+    with pytest.raises(AssertionError, match="traced again"):
+        per_design.metric_shapes(load_scenario(cfg, ["report.window=[50.0, 200.0]"]))
+    monkeypatch.setattr(per_design, "_trace_shapes", traced_for)
+    per_design._SHAPES.clear()
+    stored.write_text("{not json")
+    assert per_design.metric_shapes(other_values) == traced
+    assert {k: tuple(v) for k, v in json.loads(stored.read_text()).items()} == traced
 
 
 def _fleet_series(ts, u2, nan_from=None):

@@ -210,11 +210,41 @@ _SHAPES = {}  # id(Scenario) -> (weak reference to it, {name: shape}): traced on
 
 
 def _shapes(sc) -> dict:
-    """{name: shape} of the per-design metrics of a Scenario (traced, not solved)."""
+    """{name: shape} of the per-design metrics of a Scenario (traced, not solved; kept on
+    disk per structure, `_stored_shapes`)."""
     hit = _SHAPES.get(id(sc))
     if hit is None or hit[0]() is not sc:
-        hit = _SHAPES[id(sc)] = (weakref.ref(sc), _trace_shapes(sc))
+        hit = _SHAPES[id(sc)] = (weakref.ref(sc), _stored_shapes(sc))
     return hit[1]
+
+
+def _stored_shapes(sc) -> dict:
+    """`_trace_shapes` of the Scenario's structure, from the cache folder (aot.cache_root()
+    / "shapes") if a process has traced it before. A warm study or sweep loads its block
+    program from disk and would otherwise trace the closed loop only for these shapes
+    (~1 s). The key is the exported programs' (aot.structure_key: this package's source, the
+    design's and the initial state's structure and leaf shapes) with the design's name and
+    the [report] options, which decide which metrics there are."""
+    import json
+
+    import equinox as eqx
+
+    from .. import aot
+
+    dyn, static = eqx.partition((sc.design, sc.y0), eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dyn)
+    extra = sc.design_name + json.dumps(sc.options, sort_keys=True, default=repr) + repr(
+        jax.tree_util.tree_leaves(static))
+    path = aot.cache_root() / "shapes" / f"{aot.structure_key('shapes', treedef, leaves, sc.settings, extra)}.json"
+    try:
+        return {k: tuple(v) for k, v in json.loads(path.read_text()).items()}
+    except (OSError, ValueError, TypeError, AttributeError):  # absent or damaged: traced again
+        shapes = _trace_shapes(sc)
+    try:
+        aot.write_atomic(path, (json.dumps({k: list(v) for k, v in shapes.items()}) + "\n").encode())
+    except OSError:  # a read-only cache folder: traced in every process
+        pass
+    return shapes
 
 
 def _trace_shapes(sc) -> dict:
