@@ -146,3 +146,23 @@ def test_a_run_and_a_study_scenario_evaluate_the_loop_once_per_output_time():
     two = jax.make_jaxpr(lambda d, y: (closed_loop.evaluate_at(d, sc.ts, y), closed_loop.observe_at(d, sc.ts, y)))(
         sc.design, jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (T,) + jnp.shape(x)), sc.y0))
     assert _step_calls_over_times(two.jaxpr, T) == 2
+
+
+def test_the_controller_is_traced_once_per_program(monkeypatch):
+    """A run's computation traces the closed loop once: the solve's stages (the scenario axis
+    innermost when batched) and the evaluations at the output times (vmap's layout) share one
+    jitted call (closed_loop._step_once) instead of tracing the controller once per layout."""
+    from formation_jax import outcomes
+
+    sc = _scenario()
+    traced = []
+    real = closed_loop._step
+
+    def counting(design, t, y):
+        traced.append(1)
+        return real(design, t, y)
+
+    monkeypatch.setattr(closed_loop, "_step", counting)
+    jax.clear_caches()  # no trace of an earlier test reused
+    jax.make_jaxpr(lambda d, y: outcomes.observed_run(d, y, sc.ts, sc.settings))(sc.design, sc.y0)
+    assert len(traced) == 1
