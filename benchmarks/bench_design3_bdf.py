@@ -153,6 +153,20 @@ def main():
             row["compile_s"] = compile_s[k[3:-1]]
         rows.append(row)
     meta["load_end"] = os.getloadavg()[0]
+    # The peer's time is mostly its calls into the jitted f and J from Python, whose cost per
+    # call moves with the host more than the compiled solve does (29 us on one hour, 62-88 us
+    # on another): measured here, in the same process, so that each run shows it.
+    calls = {}
+    for name, g, n in (("f", fn, 2000), ("J", jn, 300)):
+        xs = np.asarray(x0)
+        c0 = time.process_time()
+        for i in range(n):
+            g(float(i) * 1e-3, xs)
+        calls[name] = (time.process_time() - c0) / n
+    bdf_row = next(r for r in rows if r["system"] == "scipy_bdf")
+    in_calls = bdf_row["nfev"] * calls["f"] + bdf_row["njev"] * calls["J"]
+    meta["bdf_call_us"] = {k: v * 1e6 for k, v in calls.items()}
+    meta["bdf_cpu_in_calls"] = in_calls / bdf_row["cpu_s"]
     print()
     print(f"| system | wall [s] (median of {a.rounds}) | CPU [s] | speed-up vs BDF (wall; CPU) | steps (rejected) | "
           "max position dev. vs Radau 1e-10 [m] | compile [s] |")
@@ -164,6 +178,8 @@ def main():
         print(f"| {row['system']} | {row['wall_s']:.2f} | {row['cpu_s']:.2f} | {row['speedup_vs_bdf']:.2f}; "
               f"{row['speedup_vs_bdf_cpu']:.2f} | {stp} | "
               f"{row['max_position_dev_m']:.1e} | {comp} |")
+    print(f"scipy BDF's calls from Python: f {calls['f'] * 1e6:.0f} us, J {calls['J'] * 1e6:.0f} us per call; "
+          f"nfev f + njev J = {in_calls:.2f} s, {meta['bdf_cpu_in_calls']:.0%} of its CPU time")
     print(f"load average: {meta['load_start']:.1f} at start, {meta['load_end']:.1f} at end")
     meta["case"] = a.case
     out = Path(a.json or HERE / f"results_design3_bdf{'_quick' if a.quick else ''}.json")
