@@ -9,6 +9,9 @@ In one process, interleaved rounds (only same-run ratios count on a shared machi
 Time: the wall time and the CPU time of the process (time.process_time) of every round; on a
 shared core the CPU time is the robust one (the wall time counts the other processes' slices
 too), so the speed-ups are given for both (median of the rounds).
+The peer's calls: after the rounds, the CPU time of one call of the jitted f and J from
+Python (2000 and 300 calls) and the share of BDF's CPU time they make up (nfev f + njev J),
+since BDF's time is those calls and scipy's own Python, whose speed varies with the host.
 Accuracy: max deviation of the vessels' positions at the saved times from scipy Radau at
 rtol = atol = 1e-10 (computed once, cached beside this script as an .npz).
 
@@ -153,9 +156,9 @@ def main():
             row["compile_s"] = compile_s[k[3:-1]]
         rows.append(row)
     meta["load_end"] = os.getloadavg()[0]
-    # The peer's time is mostly its calls into the jitted f and J from Python, whose cost per
-    # call moves with the host more than the compiled solve does (29 us on one hour, 62-88 us
-    # on another): measured here, in the same process, so that each run shows it.
+    # The peer's time is its calls into the jitted f and J from Python plus scipy's own Python;
+    # both move with the host more than the compiled solve does (one f call: 29 us in one hour,
+    # 62-88 us in another): the calls are measured here, in the same process, for each run.
     calls = {}
     for name, g, n in (("f", fn, 2000), ("J", jn, 300)):
         xs = np.asarray(x0)
