@@ -321,17 +321,19 @@ def _assert_within_tolerance(ys, ref, rtol):
 @pytest.mark.slow
 @pytest.mark.parametrize("case", [1, 2])
 def test_design3_config_agrees_with_the_radau_reference(case):
-    """The configs' own settings (Rodas5P, rtol = atol = 1e-5) on D3-1 and D3-2 over 1200 s, saved
-    every 10 s, against scipy's Radau at 1e-10: within the error the tolerance implies (measured:
-    positions 1.3e-3 / 9.9e-4 m, headings 3.7e-5 / 6.3e-6 rad)."""
+    """The configs' own settings (Rodas5P, rtol = atol = 1e-5) on D3-1 and D3-2 over 1200 s, through
+    `pipeline.run` as configured (saved every 1 s: the exported run program that test_design3_cases
+    compiles too), every 10th saved state against scipy's Radau at 1e-10: within the error the
+    tolerance implies (measured: positions 1.3e-3 / 9.9e-4 m, headings 3.7e-5 / 6.3e-6 rad)."""
     from formation_jax.cases import load_scenario
-    from formation_jax.simulate import simulate
+    from formation_jax.pipeline import run
 
     sc = load_scenario(ROOT / "configs" / f"design3_case{case}.toml")
     assert sc.settings.solver == "Rodas5P"
-    tr = simulate(sc.design, sc.y0, np.linspace(0.0, 1200.0, 121), sc.settings)
+    tr = run(sc, check=False).trajectory
+    np.testing.assert_array_equal(np.asarray(tr.ts)[::10], np.linspace(0.0, 1200.0, 121))
     assert bool(tr.success) and int(tr.num_rejected_steps) < 0.1 * int(tr.num_steps)
-    _assert_within_tolerance(tr.ys, _reference(case), sc.settings.rtol)
+    _assert_within_tolerance({k: np.asarray(v)[::10] for k, v in tr.ys.items()}, _reference(case), sc.settings.rtol)
 
 
 # The thesis-criteria rows (cases.design3.THESIS) of a Rodas5P run at 1e-5 and of Kvaerno5 at 1e-10
