@@ -254,17 +254,27 @@ def test_schedule_closed_form_and_superposition(order):
             np.testing.assert_allclose(sch.derivative(t, n) if n else sch(t), expected, rtol=1e-12, atol=1e-15)
 
 
+def _compiled_schedule(order):
+    """A formation schedule of one step and its value and first two derivatives in t, each
+    one compiled program (evaluated op by op for every example, this test took 2 s)."""
+    sch = schedules.steps(np.array([[0.0, 80.0, 0.0], [0.0, -80.0, 0.3]]),
+                          [(100.0, np.array([[0.0, 40.0, 0.2], [5.0, -40.0, 0.0]]), 0.04)], order=order)
+    return jax.jit(lambda t: sch(t)), jax.jit(lambda t: sch.derivative(t, 1)), jax.jit(lambda t: sch.derivative(t, 2))
+
+
+_SCHEDULES = {order: _compiled_schedule(order) for order in (2, 3)}
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.floats(0.0, 400.0, **finite), st.sampled_from([2, 3]))
 def test_schedule_derivative_against_finite_differences(dt, order):
-    sch = schedules.steps(np.array([[0.0, 80.0, 0.0], [0.0, -80.0, 0.3]]),
-                          [(100.0, np.array([[0.0, 40.0, 0.2], [5.0, -40.0, 0.0]]), 0.04)], order=order)
+    value, rate, acceleration = _SCHEDULES[order]
     t = 100.0 + dt + 0.5  # stay 0.5 s away from the step (h below)
     h = 1e-3
-    fd1 = (np.asarray(sch(t + h)) - np.asarray(sch(t - h))) / (2 * h)
-    np.testing.assert_allclose(sch.derivative(t, 1), fd1, rtol=1e-6, atol=1e-10)
-    fd2 = (np.asarray(sch.derivative(t + h, 1)) - np.asarray(sch.derivative(t - h, 1))) / (2 * h)
-    np.testing.assert_allclose(sch.derivative(t, 2), fd2, rtol=1e-5, atol=1e-10)
+    fd1 = (np.asarray(value(t + h)) - np.asarray(value(t - h))) / (2 * h)
+    np.testing.assert_allclose(rate(t), fd1, rtol=1e-6, atol=1e-10)
+    fd2 = (np.asarray(rate(t + h)) - np.asarray(rate(t - h))) / (2 * h)
+    np.testing.assert_allclose(acceleration(t), fd2, rtol=1e-5, atol=1e-10)
 
 
 @pytest.mark.parametrize("order", [2, 3])

@@ -78,8 +78,8 @@ def test_elementwise_slices_stacks_dots_calls_match_vmap():
     for axes in ((0, None, 0), (0, 0, None), (None, 0, 0)):
         args = (x if axes[0] == 0 else x[0], jnp.broadcast_to(A, (N, 3, 3)) if axes[1] == 0 else A,
                 t if axes[2] == 0 else t[0])
-        want = jax.vmap(_kinematics, in_axes=axes)(*args)
-        got = jax.vmap(scenario_axis.innermost(_kinematics), in_axes=axes)(*args)
+        want = jax.jit(jax.vmap(_kinematics, in_axes=axes))(*args)  # compiled: ~3x fewer programs than op by op
+        got = jax.jit(jax.vmap(scenario_axis.innermost(_kinematics), in_axes=axes))(*args)
         _assert_same(got, want)
 
 
@@ -121,14 +121,16 @@ def test_reverse_and_forward_derivatives_are_those_of_f():
     def loss(g):
         return lambda A: jnp.sum(jax.vmap(lambda xx: g(xx, A, 0.3)["norm"])(x))
 
-    np.testing.assert_allclose(jax.grad(loss(scenario_axis.innermost(_kinematics)))(A),
-                               jax.grad(loss(_kinematics))(A), rtol=1e-13)
-    jf = jax.vmap(jax.jacfwd(lambda xx: scenario_axis.innermost(_kinematics)(xx, A, 0.3)["y"]))(x)
-    np.testing.assert_allclose(jf, jax.vmap(jax.jacfwd(lambda xx: _kinematics(xx, A, 0.3)["y"]))(x), rtol=1e-13)
+    # each derivative as one compiled program (op by op, this test compiled ~110 small ones)
+    grad_innermost = jax.jit(jax.grad(loss(scenario_axis.innermost(_kinematics))))(A)
+    np.testing.assert_allclose(grad_innermost, jax.jit(jax.grad(loss(_kinematics)))(A), rtol=1e-13)
+    jf = jax.jit(jax.vmap(jax.jacfwd(lambda xx: scenario_axis.innermost(_kinematics)(xx, A, 0.3)["y"])))(x)
+    np.testing.assert_allclose(jf, jax.jit(jax.vmap(jax.jacfwd(lambda xx: _kinematics(xx, A, 0.3)["y"])))(x), rtol=1e-13)
     eps = 1e-6
     dA = jnp.zeros((3, 3)).at[0, 1].set(1.0)
-    fd = (loss(_kinematics)(A + eps * dA) - loss(_kinematics)(A - eps * dA)) / (2 * eps)
-    assert abs(float(jax.grad(loss(scenario_axis.innermost(_kinematics)))(A)[0, 1]) - float(fd)) < 1e-6 * max(1.0, abs(float(fd)))
+    plain = jax.jit(loss(_kinematics))
+    fd = (plain(A + eps * dA) - plain(A - eps * dA)) / (2 * eps)
+    assert abs(float(grad_innermost[0, 1]) - float(fd)) < 1e-6 * max(1.0, abs(float(fd)))
 
 
 def test_the_batched_program_keeps_the_scenario_axis_last():
@@ -206,8 +208,8 @@ def test_nested_vmaps_and_a_jvp_of_the_batch():
     A = jnp.asarray(r.normal(size=(3, 3)))
     g = scenario_axis.innermost(_kinematics)
     inner = lambda f: jax.vmap(lambda xx: f(xx, A, 0.4))  # noqa: E731
-    _assert_same(jax.jit(jax.vmap(inner(g)))(x), jax.vmap(inner(_kinematics))(x))
+    _assert_same(jax.jit(jax.vmap(inner(g)))(x), jax.jit(jax.vmap(inner(_kinematics)))(x))
     dx = jnp.asarray(r.normal(size=x.shape[1:]))
-    got = jax.jvp(inner(g), (x[0],), (dx,))
-    want = jax.jvp(inner(_kinematics), (x[0],), (dx,))
+    got = jax.jit(lambda p, t: jax.jvp(inner(g), (p,), (t,)))(x[0], dx)
+    want = jax.jit(lambda p, t: jax.jvp(inner(_kinematics), (p,), (t,)))(x[0], dx)
     _assert_same(got, want)

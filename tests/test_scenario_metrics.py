@@ -8,6 +8,7 @@ import types
 from pathlib import Path
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -53,9 +54,11 @@ def test_design3_definitions_on_hand_made_series():
     sigma1 = jnp.clip(ts / 4.0, 0.0, 1.0)  # 0.25 per s: first above 0.5 at t = 3
     z1_max = jnp.where(ts < 5.0, 3.0, 0.5)  # coordinated (threshold 1) from t = 5
     s = _design3_series(ts, sigma1, z1_max)
-    conv = types.SimpleNamespace(coordination_time=jnp.asarray(5.0))
     opts = {"coordination_threshold": 1.0, "settle_margin": 1.0, "end_window": 2.0}
-    m = per_design.design_metrics("design3", _healthy_design(), opts, ts, s, conv)
+    # one compiled program for the three cases below, as a study's block computes them
+    metrics = jax.jit(lambda s, t_c: per_design.design_metrics(
+        "design3", _healthy_design(), opts, ts, s, types.SimpleNamespace(coordination_time=t_c)))
+    m = metrics(s, jnp.asarray(5.0))
     assert float(m["frame_start_time_s"]) == 3.0
     assert float(m["frame_turn_rad"]) == pytest.approx(0.9)  # 0.3 rad/s for 3 s
     np.testing.assert_allclose(m["vessel_turn_rad"], [0.03, -0.06])
@@ -70,12 +73,12 @@ def test_design3_definitions_on_hand_made_series():
     np.testing.assert_allclose(m["max_abs_sway"], [2.0, 6.0])
     assert float(m["frame_sway_max_abs_after_coordination"]) == 5.0  # |fv_2| = 0.5 t at t = 10
     # never coordinated: no window after it, the whole run for the travel, the nearest-time rules
-    never = per_design.design_metrics("design3", _healthy_design(), opts, ts, s, types.SimpleNamespace(coordination_time=jnp.inf))
+    never = metrics(s, jnp.asarray(jnp.inf))
     assert np.isnan(float(never["max_abs_sway_after_coordination"]))
     assert np.isnan(float(never["zeta3_tilde_at_coordination"]))
     assert float(never["frame_travel_before_coordination_m"]) == pytest.approx(4.0 + 2.0 * 6)
     # F never moves: the turns are measured at the last output time
-    still = per_design.design_metrics("design3", _healthy_design(), opts, ts, _design3_series(ts, 0 * ts, z1_max), conv)
+    still = metrics(_design3_series(ts, 0 * ts, z1_max), jnp.asarray(5.0))
     assert np.isnan(float(still["frame_start_time_s"])) and float(still["frame_turn_rad"]) == pytest.approx(3.0)
     assert float(still["sigma1_max_while_uncoordinated"]) == 0.0
 
@@ -178,6 +181,14 @@ def _stand_in(*faults):
     return types.SimpleNamespace(faults=Faults(tuple(faults)), vessels=types.SimpleNamespace(M=M, D_u=M / 4.0))
 
 
+def _compiled_metrics(design, options):
+    """fault_case.metrics of a stand-in design as the study block and `run` call it: inside one
+    compiled program (evaluated op by op, this test compiled ~200 small programs instead)."""
+    from formation_jax.metrics import fault_case
+
+    return jax.jit(lambda *series: fault_case.metrics(design, options, *series))
+
+
 @pytest.mark.unit
 def test_blackout_metrics_on_hand_made_series():
     from formation_jax.faults import blackout
@@ -189,7 +200,8 @@ def test_blackout_metrics_on_hand_made_series():
     design = _stand_in(blackout(jnp.array([0.0, 1.0, 0.0]), start=100.0))
     pw = 1.0 - ts / 1000.0
     l = jnp.zeros((ts.shape[0], 3, 3))
-    m = fault_case.metrics(design, {"after": None}, ts, s, {"e": ts / 2.0}, 2.0 * jnp.ones_like(ts), pw, l)
+    metrics = _compiled_metrics(design, {"after": None})
+    m = metrics(ts, s, {"e": ts / 2.0}, 2.0 * jnp.ones_like(ts), pw, l)
     assert float(m["after_s"]) == 100.0 and float(m["solved_to_end"]) == 1.0 and float(m["solved_until_s"]) == 600.0
     assert float(m["e_max_after"]) == 300.0 and float(m["e_max_after_time_s"]) == 600.0 and float(m["e_end"]) == 300.0
     assert float(m["failed_at_s"]) == 100.0
@@ -206,8 +218,7 @@ def test_blackout_metrics_on_hand_made_series():
     assert float(m["relative_heading_error_max_after"]) == pytest.approx(np.pi / 2)
     assert float(m["path_following_at_fault"]) == pytest.approx(0.9) and float(m["path_following_min_after"]) == pytest.approx(0.4)
     # a solve that stopped at 500 s: the metrics over the solved part, the missing drift row NaN
-    cut = fault_case.metrics(design, {"after": None}, ts, _fleet_series(ts, u2, nan_from=500.0), {"e": ts / 2.0},
-                             2.0 * jnp.ones_like(ts), pw, l)
+    cut = metrics(ts, _fleet_series(ts, u2, nan_from=500.0), {"e": ts / 2.0}, 2.0 * jnp.ones_like(ts), pw, l)
     assert float(cut["solved_to_end"]) == 0.0 and float(cut["solved_until_s"]) == 490.0
     assert float(cut["e_end"]) == 245.0
     drift = np.asarray(cut["failed_drift"])
@@ -217,8 +228,8 @@ def test_blackout_metrics_on_hand_made_series():
     assert [row[0] for row in js["failed_drift"] if np.isfinite(row[0])] == [100.0, 250.0, 450.0, 490.0]
     assert js["failed_vessels"] == [2] and js["spacing_pairs"] == [[1, 2], [1, 3], [2, 3]] and js["solved_to_end"] is False
     # the vessel list of the mask empty: no fault, every value NaN, nothing for metrics.json
-    none = fault_case.metrics(_stand_in(blackout(jnp.zeros(3), start=100.0)), {"after": None}, ts, s, {"e": ts},
-                              jnp.ones_like(ts), pw, l)
+    none = _compiled_metrics(_stand_in(blackout(jnp.zeros(3), start=100.0)), {"after": None})(
+        ts, s, {"e": ts}, jnp.ones_like(ts), pw, l)
     assert all(np.isnan(np.asarray(v, float)).all() for k, v in none.items() if k not in ("solved_until_s", "solved_to_end",
                                                                                          "e_end", "U_d_end"))
     assert fault_case.for_json(none, {}) == {}
@@ -235,7 +246,7 @@ def test_surge_limit_metrics_on_hand_made_series():
     s["nu"] = s["nu"].at[:, 0, 0].set(u1)
     speed = jnp.where(ts >= 300.0, 1.0, 3.0)
     design = _stand_in(SurgeLimit(jnp.array([1.0, 0.0, 0.0]), 5.0, start=0.0, band=0.1))
-    m = fault_case.metrics(design, {"after": 200.0}, ts, s, {}, speed, jnp.ones_like(ts), jnp.zeros((ts.shape[0], 3, 3)))
+    m = _compiled_metrics(design, {"after": 200.0})(ts, s, {}, speed, jnp.ones_like(ts), jnp.zeros((ts.shape[0], 3, 3)))
     assert float(m["after_s"]) == 200.0 and float(m["u_max"]) == 5.0
     np.testing.assert_array_equal(np.isnan(np.asarray(m["surge_max_limited"])), [False, True, True])
     assert float(m["surge_max_limited"][0]) == 5.0 and float(m["surge_excess_max"]) == 0.0

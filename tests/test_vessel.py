@@ -27,6 +27,7 @@ D_V = 1e7 * np.array([[0, 0, 0], [0, 0.000282988598239, 0.013494819354102], [0, 
 D_R = 1e8 * np.array([[0, 0, 0], [0, 0.009537450243184, 0], [0, 0, 1.562879800522891]])
 
 V = vessel.waterfall()
+_ACCELERATION = jax.jit(lambda psi, nu, tau, b=None: V.acceleration(psi, nu, tau, b))  # compiled once per signature
 
 finite = dict(allow_nan=False, allow_infinity=False)
 speeds = st.tuples(
@@ -104,15 +105,15 @@ def test_acceleration_solves_2_9b(nu, psi, tau, b):
     M = M_R + M_A
     lhs_terms = (D_L + D_U * abs(nu[0]) + D_V * abs(nu[1]) + D_R * abs(nu[2])) @ nu + c_b10(M, nu) @ nu
     R = np.array([[np.cos(psi), -np.sin(psi), 0], [np.sin(psi), np.cos(psi), 0], [0, 0, 1]])
-    nu_dot = np.asarray(V.acceleration(psi, jnp.asarray(nu), jnp.asarray(tau), jnp.asarray(b)))
+    nu_dot = np.asarray(_ACCELERATION(psi, jnp.asarray(nu), jnp.asarray(tau), jnp.asarray(b)))
     scale = np.abs(tau).sum() + np.abs(b).sum() + np.abs(lhs_terms).sum() + 1.0
     np.testing.assert_allclose(M @ nu_dot + lhs_terms, tau + R.T @ b, rtol=0, atol=1e-12 * scale)
-    nu_dot0 = np.asarray(V.acceleration(psi, jnp.asarray(nu), jnp.asarray(tau)))
+    nu_dot0 = np.asarray(_ACCELERATION(psi, jnp.asarray(nu), jnp.asarray(tau)))
     np.testing.assert_allclose(M @ nu_dot0 + lhs_terms, tau, rtol=0, atol=1e-12 * scale)
     # the disturbance is in the Earth frame: a pure north force on a vessel heading east pushes it to port (-sway)
     if abs(b[0]) > 1.0:
-        d = np.asarray(V.acceleration(np.pi / 2, jnp.asarray(nu), jnp.asarray(tau), jnp.asarray([b[0], 0.0, 0.0])))
-        np.testing.assert_allclose(M @ (d - np.asarray(V.acceleration(np.pi / 2, jnp.asarray(nu), jnp.asarray(tau)))),
+        d = np.asarray(_ACCELERATION(np.pi / 2, jnp.asarray(nu), jnp.asarray(tau), jnp.asarray([b[0], 0.0, 0.0])))
+        np.testing.assert_allclose(M @ (d - np.asarray(_ACCELERATION(np.pi / 2, jnp.asarray(nu), jnp.asarray(tau)))),
                                    [0.0, -b[0], 0.0], rtol=0, atol=1e-12 * scale)
 
 
