@@ -157,11 +157,10 @@ def main():
         rows.append(row)
     meta["load_end"] = os.getloadavg()[0]
     # The peer's time is its calls into the jitted f and J from Python plus scipy's own Python;
-    # both move with the host more than the compiled solve does (one f call: 29 us in one hour,
-    # 62-88 us in another): the calls are measured here, in the same process, for each run.
-    calls = {}
+    # both move with the host more than the compiled solve does, so the calls are measured here,
+    # in the same process, for each run.
+    calls, xs = {}, np.asarray(x0)
     for name, g, n in (("f", fn, 2000), ("J", jn, 300)):
-        xs = np.asarray(x0)
         c0 = time.process_time()
         for i in range(n):
             g(float(i) * 1e-3, xs)
