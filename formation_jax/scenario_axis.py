@@ -205,6 +205,9 @@ def _rule(eqn, vals, n):
         return [_B(eqn.primitive.bind(operand, vals[1], updates, **{**p, "dimension_numbers": dn}))]
     if name == "split":
         return [_B(o) for o in lax.split(x.x, p["sizes"], p["axis"])]
+    if name == "unstack":  # along a per-scenario axis
+        axis = p["axis"] % eqn.invars[0].aval.ndim
+        return [_B(o) for o in eqn.primitive.bind(x.x, **{**p, "axis": axis})]
     return _fallback(eqn, vals, n)
 
 
@@ -297,3 +300,28 @@ def innermost(f):
         return jax.jvp(f, primals, tangents)
 
     return functools.wraps(f)(g)
+
+
+def jacfwd(fun):
+    """`jax.jacfwd(fun, has_aux=True)` with the primal as the aux, for `fun` of one vector z:
+    returns (J, fun(z)), J = d fun / dz. The n tangents are batched by `innermost`, so every
+    array of the linearized function is (..., n) with the tangents contiguous, where jacfwd's
+    vmap puts them first, over inner extents of 3 (the Rosenbrock solvers' Jacobian of D3-1:
+    53 against 84 us, benchmarks/RESULTS.md). Same values up to rounding; differentiable like
+    `innermost`'s functions (by the jvp of fun's own jvp)."""
+
+    def jac(z):
+        # everything fun closes over (traced design values, the state's passive part, of any
+        # dtype) becomes an explicit argument: innermost's rule may run after this trace has
+        # ended (when an enclosing loop is batched later) and must hold no tracer of it
+        closed = jax.make_jaxpr(fun)(z)
+        jaxpr = closed.jaxpr
+
+        def tangent_of(z, v, consts):
+            return jax.jvp(lambda z: evaluate(jaxpr, consts, [z], 1)[0], (z,), (v,))
+
+        f0, cols = jax.vmap(innermost(tangent_of), in_axes=(None, 0, None), out_axes=(None, 0))(
+            z, jnp.eye(z.size, dtype=z.dtype), list(closed.consts))
+        return cols.T, f0
+
+    return jac

@@ -34,7 +34,8 @@ def _kinematics(x, A, t):
 
 
 def _shapes(x, v):
-    """Reshape, transpose, broadcast, concatenate, pad, squeeze, cumsum, where, clamp, split."""
+    """Reshape, transpose, broadcast, concatenate, pad, squeeze, cumsum, where, clamp, split,
+    unstack."""
     m = jnp.reshape(x, (3, 2))
     mt = jnp.transpose(m) * v[:2, None]
     b = jnp.broadcast_to(v[None, :], (2, 3)) + mt[:, :1]
@@ -44,7 +45,9 @@ def _shapes(x, v):
     w = jnp.where(sq > 0, sq, -2.0 * sq)
     cl = jnp.clip(jnp.cumsum(pad), -1.0, 1.0)
     parts = jnp.split(pad, [2, 4])
-    return {"cat": cat, "w": w, "cl": cl, "p0": parts[0], "p2": parts[2], "arg": jnp.argmax(pad)}
+    u0, u1 = jnp.unstack(m, axis=-1)
+    return {"cat": cat, "w": w, "cl": cl, "p0": parts[0], "p2": parts[2], "arg": jnp.argmax(pad),
+            "u": u1 * v + u0}
 
 
 def _graph(x, idx):
@@ -131,6 +134,40 @@ def test_reverse_and_forward_derivatives_are_those_of_f():
     plain = jax.jit(loss(_kinematics))
     fd = (plain(A + eps * dA) - plain(A - eps * dA)) / (2 * eps)
     assert abs(float(grad_innermost[0, 1]) - float(fd)) < 1e-6 * max(1.0, abs(float(fd)))
+
+
+def _rates(z):
+    """A small closed-loop-like vector field of one flat state: rotations, a 3 x 3 product, a
+    linear solve, a reduction; z[-1] is the time."""
+    x = jnp.reshape(z[:-1], (4, 3))
+    c, s = jnp.cos(x[:, 2]), jnp.sin(x[:, 2])
+    rot = jnp.stack([c * x[:, 0] - s * x[:, 1], s * x[:, 0] + c * x[:, 1], jnp.sin(z[-1]) * x[:, 2]], axis=-1)
+    M = jnp.array([[2.0, 0.1, 0.0], [0.1, 3.0, 0.2], [0.0, 0.2, 1.5]])
+    acc = jnp.linalg.solve(M, (rot @ M - jnp.abs(x) * x).T).T
+    return jnp.concatenate([jnp.ravel(acc), jnp.sum(x**2, axis=0)])
+
+
+def test_jacfwd_with_the_tangents_innermost_is_jacfwd():
+    """scenario_axis.jacfwd (the Rosenbrock solvers' Jacobian): jax.jacfwd's matrix and the
+    function's value, for one state, under vmap over states, and its own derivative (a
+    reverse-mode gradient of a function of J, as a gradient through a Rosenbrock solve takes)
+    against jax.jacfwd's."""
+    r = _rng(7)
+    z = jnp.asarray(r.normal(size=(13,)))
+    zs = jnp.asarray(r.normal(size=(N, 13)))
+    J, f0 = jax.jit(scenario_axis.jacfwd(_rates))(z)
+    assert J.shape == (15, 13)
+    np.testing.assert_allclose(J, jax.jacfwd(_rates)(z), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(f0, _rates(z), rtol=1e-14)
+    Js, fs = jax.jit(jax.vmap(scenario_axis.jacfwd(_rates)))(zs)
+    np.testing.assert_allclose(Js, jax.vmap(jax.jacfwd(_rates))(zs), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(fs, jax.vmap(_rates)(zs), rtol=1e-14)
+
+    def loss(jac):
+        return lambda z: jnp.sum(jnp.tanh(jac(z)) ** 2)
+
+    g = jax.jit(jax.grad(loss(lambda z: scenario_axis.jacfwd(_rates)(z)[0])))(z)
+    np.testing.assert_allclose(g, jax.grad(loss(jax.jacfwd(_rates)))(z), rtol=1e-12, atol=1e-13)
 
 
 def test_the_batched_program_keeps_the_scenario_axis_last():

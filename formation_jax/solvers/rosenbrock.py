@@ -4,8 +4,9 @@
     solver = Rosenbrock(RODAS5P, active="x")           # state {"x": ..., "acc": ...}: J of "x" only
 
 A step forms the exact Jacobian J = df/dy and df/dt at (t0, y0) in one forward-mode pass
-(`jax.jacfwd` over (y, t): the closed loop is non-autonomous through its schedules and
-faults), factorizes W = I/(h gamma) - J once (LU), and solves the s stages of the tableau
+over (y, t) (the closed loop is non-autonomous through its schedules and faults), with the
+tangents batched innermost (`scenario_axis.jacfwd`: jax.jacfwd's values, twice the batched
+throughput of Design 3, benchmarks/RESULTS.md), factorizes W = I/(h gamma) - J once (LU), and solves the s stages of the tableau
 (tableaux.py, Hairer & Wanner (7.25)) with that one factorization, in a `lax.fori_loop` over
 the stages (one traced stage: the compile time does not grow with s). No Newton iteration,
 no root finder. diffrax does the rest: the step-size controller (PIDController with the
@@ -30,6 +31,7 @@ import jax.numpy as jnp
 from diffrax._local_interpolation import AbstractLocalInterpolation
 from jax.flatten_util import ravel_pytree
 
+from .. import scenario_axis
 from .tableaux import Tableau
 
 
@@ -116,11 +118,10 @@ class Rosenbrock(diffrax.AbstractAdaptiveSolver):
         def f(t, yf):
             return lay.ravel(terms.vf(t, lay.unravel(yf), args))
 
-        def f_active(z):  # z = (active part of y, t): f and its derivatives in one jacfwd
-            out = f(z[na], jnp.concatenate([z[:na], y0f[na:]]))
-            return out, out
+        def f_active(z):  # z = (active part of y, t): f and its derivatives in one forward pass
+            return f(z[na], jnp.concatenate([z[:na], y0f[na:]]))
 
-        Jz, f0 = jax.jacfwd(f_active, has_aux=True)(jnp.concatenate([y0f[:na], t0[None]]))
+        Jz, f0 = scenario_axis.jacfwd(f_active)(jnp.concatenate([y0f[:na], t0[None]]))
         Jaa, Jpa, ft = Jz[:na, :na], Jz[na:, :na], Jz[:, na]
         hg = h * tab.gamma
         lu = jax.scipy.linalg.lu_factor(jnp.eye(na, dtype=dtype) / hg - Jaa)
