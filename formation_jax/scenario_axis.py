@@ -24,6 +24,10 @@ written once, for one scenario, and the layout stays behind the closed loop's AP
 Derivatives: `custom_vmap` functions have no reverse mode, so `innermost` wraps the batched
 function in a `jax.custom_jvp` whose rule is the jvp of f itself: gradients, Jacobians
 (the Rosenbrock solvers') and their batches run the ordinary per-scenario code, as before.
+
+`jacfwd(fun)`: a forward-mode Jacobian whose tangents are batched by the same rule, so that
+the linearized closed loop runs on (..., n) arrays with the n tangents contiguous (the
+Rosenbrock solvers' J; jax.jacfwd's vmap puts them first).
 """
 
 from __future__ import annotations
@@ -307,8 +311,9 @@ def jacfwd(fun):
     returns (J, fun(z)), J = d fun / dz. The n tangents are batched by `innermost`, so every
     array of the linearized function is (..., n) with the tangents contiguous, where jacfwd's
     vmap puts them first, over inner extents of 3 (the Rosenbrock solvers' Jacobian of D3-1:
-    53 against 84 us, benchmarks/RESULTS.md). Same values up to rounding; differentiable like
-    `innermost`'s functions (by the jvp of fun's own jvp)."""
+    53 against 84 us; batched Design 3 1.4x the throughput, benchmarks/RESULTS.md). Same
+    values up to rounding; differentiable like `innermost`'s functions (by the jvp of fun's
+    own jvp). fun returns one array."""
 
     def jac(z):
         # everything fun closes over (traced design values, the state's passive part, of any
