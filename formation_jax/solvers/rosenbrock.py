@@ -9,8 +9,9 @@ tangents batched innermost (`scenario_axis.jacfwd`: jax.jacfwd's values, 1.4x th
 throughput of Design 3, benchmarks/RESULTS.md), factorizes W = I/(h gamma) - J once (LU),
 and solves the s stages of the tableau (tableaux.py, Hairer & Wanner (7.25)) with that one
 factorization, in a `lax.fori_loop` over the stages (one traced stage: the compile time does
-not grow with s). No Newton iteration, no root finder. diffrax does the rest: the step-size controller (PIDController with the
-method's order), jump times, SaveAt (dense output: `RosenbrockInterpolation`) and adjoints.
+not grow with s). No Newton iteration, no root finder. diffrax does the rest: the step-size
+controller (PIDController with the method's order), jump times, SaveAt (dense output:
+`RosenbrockInterpolation`) and adjoints.
 
 `active`: for a dict state whose other entries are passive -- their rates depend on the
 active entry (and t) only and nothing depends on them (the outcome accumulators of
