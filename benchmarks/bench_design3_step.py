@@ -6,7 +6,9 @@ rounds), at the D3-1 state at t = 100 s (configs/design3_case1.toml; --case 2: D
 configs/design3_case2.toml, with the heading filter (3.188)):
 
   f              the closed loop's right-hand side (flat state)
-  J jacfwd       df/d(y, t) by jax.jacfwd (26 tangents), what solvers/rosenbrock.py forms
+  J jacfwd       df/d(y, t) by jax.jacfwd (26 tangents)
+  J innermost    the same by scenario_axis.jacfwd (the tangents innermost), what
+                 solvers/rosenbrock.py forms
   J jacrev       the same by reverse mode (25 cotangents)
   J w/o omega    jacfwd over the 23 columns other than omega_zeta's (whose columns are
                  constant: omega_zeta enters the loop linearly) -- what exploiting that
@@ -35,6 +37,7 @@ from jax.flatten_util import ravel_pytree
 jax.config.update("jax_enable_x64", True)
 from pathlib import Path  # noqa: E402
 
+from formation_jax import scenario_axis  # noqa: E402
 from formation_jax.cases import load_scenario  # noqa: E402
 from formation_jax.simulate import simulate  # noqa: E402
 from formation_jax.solvers import RODAS5P, Rosenbrock  # noqa: E402
@@ -90,7 +93,10 @@ def main():
     def step(z):
         return ravel_pytree(solver.step(term, z[-1], z[-1] + 1.0, unravel(z[:-1]), None, None, False)[0])[0]
 
-    pieces = {"f": f, "J jacfwd": jax.jacfwd(f), "J jacrev": jax.jacrev(f), "J w/o omega": j_partial,
+    def j_innermost(z):
+        return scenario_axis.jacfwd(f)(z)[0]
+
+    pieces = {"f": f, "J jacfwd": jax.jacfwd(f), "J innermost": j_innermost, "J jacrev": jax.jacrev(f), "J w/o omega": j_partial,
               "LU + 8 solves": lu8, "inv + 8 matvec": inv8, "step": step}
     N = a.n
 

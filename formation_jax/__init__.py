@@ -66,4 +66,21 @@ def _jaxlib_at_least(major, minor):
 if _EMITTERS not in os.environ.get("XLA_FLAGS", "") and _jaxlib_at_least(0, 10):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_EMITTERS}=false".strip()
 
+# XLA's CPU runtime runs a compiled program as a sequence of thunks (one per fused loop,
+# dot, custom call, ...), each dispatched at a cost of the order of what a fused loop over
+# one scenario's 3-vectors computes; a while loop whose state is below a byte threshold is
+# instead compiled whole into one function (XLA's SmallWhileLoopHoistingPass), with no
+# dispatch inside. The default threshold is below one solve's loop state, so a single
+# scenario's solve (a `run`, a study's lanes) paid the dispatch on every operation of every
+# evaluation. Raised to 1 MB (the option xla_cpu_small_while_loop_byte_threshold of
+# --xla_backend_extra_options): a single Design 1 solve ran 10x faster per CPU-s
+# (benchmarks/RESULTS.md, "One compiled function per small loop"). Added unless XLA_FLAGS
+# sets --xla_backend_extra_options already; effective under the same conditions as above.
+_EXTRA = "--xla_backend_extra_options"
+SMALL_LOOP_BYTES = 1_000_000
+if _EXTRA not in os.environ.get("XLA_FLAGS", "") and _jaxlib_at_least(0, 10):
+    os.environ["XLA_FLAGS"] = (
+        f"{os.environ.get('XLA_FLAGS', '')} {_EXTRA}=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}"
+    ).strip()
+
 __version__ = "0.1.0"

@@ -33,6 +33,7 @@ from diffrax._local_interpolation import AbstractLocalInterpolation
 from jax.flatten_util import ravel_pytree
 
 from .. import scenario_axis
+from . import small_lu
 from .tableaux import Tableau
 
 
@@ -125,10 +126,10 @@ class Rosenbrock(diffrax.AbstractAdaptiveSolver):
         Jz, f0 = scenario_axis.jacfwd(f_active)(jnp.concatenate([y0f[:na], t0[None]]))
         Jaa, Jpa, ft = Jz[:na, :na], Jz[na:, :na], Jz[:, na]
         hg = h * tab.gamma
-        lu = jax.scipy.linalg.lu_factor(jnp.eye(na, dtype=dtype) / hg - Jaa)
+        lu = small_lu.lu_factor(jnp.eye(na, dtype=dtype) / hg - Jaa)
 
         def solve_W(rhs):  # (I/(h gamma) - J) k = rhs with J = [[Jaa, 0], [Jpa, 0]]
-            ka = jax.scipy.linalg.lu_solve(lu, rhs[:na])
+            ka = small_lu.lu_solve(lu, rhs[:na])
             return jnp.concatenate([ka, hg * (rhs[na:] + Jpa @ ka)])
 
         A, C = jnp.asarray(tab.a, dtype), jnp.asarray(tab.C, dtype) / h
