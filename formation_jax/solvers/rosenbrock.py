@@ -6,10 +6,11 @@
 A step forms the exact Jacobian J = df/dy and df/dt at (t0, y0) in one forward-mode pass
 over (y, t) (the closed loop is non-autonomous through its schedules and faults), with the
 tangents batched innermost (`scenario_axis.jacfwd`: jax.jacfwd's values, 1.4x the batched
-throughput of Design 3, benchmarks/RESULTS.md), factorizes W = I/(h gamma) - J once (LU),
-and solves the s stages of the tableau (tableaux.py, Hairer & Wanner (7.25)) with that one
-factorization, in a `lax.fori_loop` over the stages (one traced stage: the compile time does
-not grow with s). No Newton iteration, no root finder. diffrax does the rest: the step-size
+throughput of Design 3, benchmarks/RESULTS.md), factorizes W = I/(h gamma) - J once (LU by
+`small_lu`, in XLA's operations: the loops of a solve hold no LAPACK call, so they can be
+compiled whole, 2x for one scenario), and solves the s stages of the tableau (tableaux.py,
+Hairer & Wanner (7.25)) with that one factorization, in a `lax.fori_loop` over the stages
+(one traced stage: the compile time does not grow with s). No Newton iteration, no root finder. diffrax does the rest: the step-size
 controller (PIDController with the method's order), jump times, SaveAt (dense output:
 `RosenbrockInterpolation`) and adjoints.
 
