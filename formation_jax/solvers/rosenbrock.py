@@ -10,9 +10,9 @@ throughput of Design 3, benchmarks/RESULTS.md), factorizes W = I/(h gamma) - J o
 `small_lu`, in XLA's operations: the loops of a solve hold no LAPACK call, so they can be
 compiled whole, 2x for one scenario), and solves the s stages of the tableau (tableaux.py,
 Hairer & Wanner (7.25)) with that one factorization, in a `lax.fori_loop` over the stages
-(one traced stage: the compile time does not grow with s). No Newton iteration, no root finder. diffrax does the rest: the step-size
-controller (PIDController with the method's order), jump times, SaveAt (dense output:
-`RosenbrockInterpolation`) and adjoints.
+(one traced stage: the compile time does not grow with s). No Newton iteration, no root
+finder. diffrax does the rest: the step-size controller (PIDController with the method's
+order), jump times, SaveAt (dense output: `RosenbrockInterpolation`) and adjoints.
 
 `active`: for a dict state whose other entries are passive -- their rates depend on the
 active entry (and t) only and nothing depends on them (the outcome accumulators of
