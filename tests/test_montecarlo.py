@@ -61,6 +61,28 @@ def test_batched_equals_unbatched(batch):
             assert res.summaries[k][i] == pytest.approx(float(s[k]), rel=1e-9)
 
 
+def test_lanes_one_after_another_equal_side_by_side(batch):
+    """The default lane mode on the CPU (lax.map: each scenario's solve compiled whole) and
+    vmap agree to the solver's accuracy, and both flag the broken scenario alone."""
+    from formation_jax.experiments.batch import default_lanes
+
+    sc, y0s, params, res = batch
+    assert default_lanes() == "map"
+    side = solve_batch(sc.design, vary, params, y0s, TS, SETTINGS, chunk_size=2, lanes="vmap")
+    assert side.success.tolist() == res.success.tolist() == [True, True, True, False, True]
+    ok = res.success
+    np.testing.assert_allclose(side.final_state["eta"][ok], res.final_state["eta"][ok], rtol=1e-9, atol=1e-9)
+    for k in ("z_inf_final", "q_inf_max", "min_distance"):
+        np.testing.assert_allclose(side.summaries[k][ok], res.summaries[k][ok], rtol=1e-6, atol=1e-8)
+    assert np.isnan(side.summaries["z_inf_final"][3])
+
+
+def test_unknown_lane_mode_is_an_error(batch):
+    sc, y0s, params, _ = batch
+    with pytest.raises(ValueError, match="lanes must be one of map, vmap, got 'pmap'"):
+        solve_batch(sc.design, vary, params, y0s, TS, SETTINGS, chunk_size=2, lanes="pmap")
+
+
 def test_perturbation_statistics():
     y0 = {"eta": jnp.zeros((3, 3)), "nu": jnp.zeros((3, 3)), "theta": jnp.asarray(0.0)}
     ys = perturb_initial_states(y0, 4000, jax.random.PRNGKey(0), sigma_position=10.0, sigma_heading=0.2)

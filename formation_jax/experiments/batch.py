@@ -15,11 +15,18 @@ solve runs inside `jax.shard_map`, each device solving its own `width` lanes;
 with an implicit solver (whose lineax linear solves reject shard_map's
 manual-axis shardings, patrick-kidger/lineax#185) each device gets its own
 committed copy of the same block program, dispatched asynchronously.
-A scenario's result depends only on its own inputs and on `width` (XLA compiles
-a vmap of 1 lane differently from 8 lanes, and batched LU solves differ in the
-last bits between widths), never on its neighbours, the block it lands in or the
-device count: that is what makes Monte Carlo tables identical across chunk sizes,
-devices and processes.
+The lanes of a block are solved one after another (`lanes="map"`, `lax.map`, the
+default on the CPU) or side by side (`lanes="vmap"`, the default on other backends).
+On the CPU one after another is faster: one scenario's solve loop is small enough for
+XLA to compile it into one function (formation_jax/__init__.py, the small-loop
+threshold), while a vmapped block's operations are dispatched one by one. The study
+commands' solves, measured (benchmarks/RESULTS.md, "Lanes one after another"): Design 1
+1.5x, Design 2 3.5x, Design 3 1.2x the scenarios per CPU second of vmap.
+A scenario's result depends only on its own inputs, on `lanes` and on `width` (XLA
+compiles a block of 1 lane differently from 8 lanes, so the last bits can differ
+between widths), never on its neighbours, the block it lands in or the device count:
+that is what makes Monte Carlo tables identical across chunk sizes, devices and
+processes.
 
 Only per-scenario summaries (pure JAX, computed on the device) come back, not the
 full trajectories. A failed scenario (max_steps, non-finite state) is flagged in
@@ -269,7 +276,15 @@ def constants_of(reference, others) -> Constants:
     return Constants(treedef, keep)
 
 
-def _lanes(base, params, y0s, ts, settings, vary, summary, safety, constants=None):
+LANES = ("map", "vmap")
+
+
+def default_lanes() -> str:
+    """"map" on the CPU (each scenario's solve compiled whole), "vmap" on other backends."""
+    return "map" if jax.default_backend() == "cpu" else "vmap"
+
+
+def _lanes(base, params, y0s, ts, settings, vary, summary, safety, constants=None, lanes="vmap"):
     def one(p, y0):
         if constants is not None:
             p = constants.merge(p)
@@ -277,20 +292,22 @@ def _lanes(base, params, y0s, ts, settings, vary, summary, safety, constants=Non
         out["metrics"] = {k: jnp.where(out["success"], v, jnp.nan) for k, v in out["metrics"].items()}
         return out
 
+    if lanes == "map":
+        return jax.lax.map(lambda a: one(*a), (params, y0s))
     return jax.vmap(one)(params, y0s)
 
 
 @eqx.filter_jit
-def _block(base, params, y0s, ts, settings, vary, summary, safety, mesh, constants=None):
-    """One block: cached on (shapes, settings, vary, summary, mesh, constants), so every
-    block of every call with the same width shares one compilation."""
+def _block(base, params, y0s, ts, settings, vary, summary, safety, mesh, constants=None, lanes="vmap"):
+    """One block: cached on (shapes, settings, vary, summary, mesh, constants, lanes), so
+    every block of every call with the same width shares one compilation."""
     if mesh is None:
-        return _lanes(base, params, y0s, ts, settings, vary, summary, safety, constants)
+        return _lanes(base, params, y0s, ts, settings, vary, summary, safety, constants, lanes)
     P = jax.sharding.PartitionSpec
     base_dyn, base_static = eqx.partition(base, eqx.is_array)
 
     def local(bd, p, y, t, s):
-        return _lanes(eqx.combine(bd, base_static), p, y, t, settings, vary, summary, s, constants)
+        return _lanes(eqx.combine(bd, base_static), p, y, t, settings, vary, summary, s, constants, lanes)
 
     spec = P("batch")
     return jax.shard_map(local, mesh=mesh, in_specs=(P(), spec, spec, P(), P()), out_specs=spec, check_vma=False)(
@@ -298,24 +315,24 @@ def _block(base, params, y0s, ts, settings, vary, summary, safety, mesh, constan
     )
 
 
-def _block_exported(base, params, y0s, ts, settings, summary, safety, constants=None):
+def _block_exported(base, params, y0s, ts, settings, summary, safety, constants=None, lanes="vmap"):
     """A study's single-device block (`_block` with vary = combine) as a jax.export artifact
     kept in the cache folder (aot.exported), so a later process deserializes it instead of
     tracing the closed loop through diffrax again: that trace cost ~2.8 CPU-s per process
     for a Design 1 study (benchmarks/RESULTS.md, "One vector for the explicit solvers, study
     width, exported study blocks"). Every process calls the exported program, the first one
     too, so a resumed study's table is the uninterrupted one's bit for bit. The key holds
-    what the program compiles in: the summary's settings (StudySummary: static fields only)
-    and the shared constants' digest."""
+    what the program compiles in: the summary's settings (StudySummary: static fields only),
+    the lane mode and the shared constants' digest."""
     from ..aot import exported
 
     def fn(b, p, y, t, s, settings):
-        return _lanes(b, p, y, t, settings, combine, summary, s, constants)
+        return _lanes(b, p, y, t, settings, combine, summary, s, constants, lanes)
 
     dyn, static = eqx.partition((base, params, y0s, ts, safety), eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dyn)
     leaves = [jax.device_put(x) for x in leaves]  # jnp.asarray of a NumPy array compiles a copy per shape
-    key = repr(summary) + ("" if constants is None else constants.digest)
+    key = repr(summary) + lanes + ("" if constants is None else constants.digest)
     exp, _ = exported("study-block", fn, static, leaves, treedef, settings, key=key)
     return exp.call(*leaves)
 
@@ -335,10 +352,14 @@ def _take(tree, sl):
 
 class Engine:
     """Solves blocks of scenarios: `width` lanes per device over `devices` (default: the
-    local devices)."""
+    local devices), one after another or side by side (`lanes`, module docstring; default
+    `default_lanes()`)."""
 
     def __init__(self, ts, settings: SolverSettings, width: int = 16, devices=None, summary=StudySummary(),
-                 safety_distance: float = 0.0, constants: Constants | None = None):
+                 safety_distance: float = 0.0, constants: Constants | None = None, lanes: str | None = None):
+        self.lanes = default_lanes() if lanes is None else lanes
+        if self.lanes not in LANES:
+            raise ValueError(f"lanes must be one of {', '.join(LANES)}, got {lanes!r}")
         self.constants = constants
         self.devices = list(devices) if devices is not None else jax.local_devices()
         self.width = int(width)
@@ -374,7 +395,7 @@ class Engine:
             for j, d in enumerate(self.devices):
                 sl = slice(j * self.width, (j + 1) * self.width)
                 pj, yj, tj, sj = jax.device_put((_take(p, sl), _take(y, sl), self.ts, self.safety), d)
-                outs.append(_block(base, pj, yj, tj, self.settings, vary, self.summary, sj, None, c))
+                outs.append(_block(base, pj, yj, tj, self.settings, vary, self.summary, sj, None, c, self.lanes))
             out = concat([jax.tree_util.tree_map(np.asarray, o) for o in outs])
             return jax.tree_util.tree_map(lambda x: x[:k], out)
         if self.sharding is not None:
@@ -385,9 +406,10 @@ class Engine:
         # across processes), and a skeleton without non-array leaves (those would be compiled in)
         if (self.mesh is None and vary is combine and isinstance(self.summary, StudySummary)
                 and not jax.tree_util.tree_leaves(base)):
-            out = _block_exported(base, p, y, self.ts, self.settings, self.summary, self.safety, c)
+            out = _block_exported(base, p, y, self.ts, self.settings, self.summary, self.safety, c, self.lanes)
         else:
-            out = _block(base, p, y, self.ts, self.settings, vary, self.summary, self.safety, self.mesh, c)
+            out = _block(base, p, y, self.ts, self.settings, vary, self.summary, self.safety, self.mesh, c,
+                         self.lanes)
         return jax.tree_util.tree_map(lambda x: np.asarray(x)[:k], out)
 
 
@@ -414,7 +436,7 @@ class BatchResult:
 
 
 def solve_batch(base, vary, params, y0s, ts, settings: SolverSettings = SolverSettings(), chunk_size=None,
-                summary=default_summary, devices=None) -> BatchResult:
+                summary=default_summary, devices=None, lanes=None) -> BatchResult:
     """Solve N scenarios in blocks of chunk_size (rounded up to a multiple of the device
     count); see the module docstring."""
     N = int(jax.tree_util.tree_leaves(y0s)[0].shape[0])
@@ -424,7 +446,7 @@ def solve_batch(base, vary, params, y0s, ts, settings: SolverSettings = SolverSe
     nd = len(devices)
     C = int(chunk_size or N)
     width = (C + nd - 1) // nd
-    eng = Engine(ts, settings, width=width, devices=devices, summary=TrajectorySummary(summary))
+    eng = Engine(ts, settings, width=width, devices=devices, summary=TrajectorySummary(summary), lanes=lanes)
     start = time.perf_counter()
     outs = []
     for lo in range(0, N, eng.block):
