@@ -1,4 +1,4 @@
-"""The batch engine: many scenarios of one design in one compiled, vmapped solve.
+"""The batch engine: many scenarios of one design in one compiled solve per block.
 
     result = solve_batch(base_design, vary, params, y0s, ts, settings, chunk_size=64)
 
@@ -21,7 +21,7 @@ On the CPU one after another is faster: one scenario's solve loop is small enoug
 XLA to compile it into one function (formation_jax/__init__.py, the small-loop
 threshold), while a vmapped block's operations are dispatched one by one. The study
 commands' solves, measured (benchmarks/RESULTS.md, "Lanes one after another"): Design 1
-1.5x, Design 2 3.5x, Design 3 1.2x the scenarios per CPU second of vmap.
+1.1-1.5x, Design 2 3.5-4x, Design 3 1.2x the scenarios per CPU second of vmap.
 A scenario's result depends only on its own inputs, on `lanes` and on `width` (XLA
 compiles a block of 1 lane differently from 8 lanes, so the last bits can differ
 between widths), never on its neighbours, the block it lands in or the device count:
