@@ -96,8 +96,8 @@ def main():
     def j_innermost(z):
         return scenario_axis.jacfwd(f)(z)[0]
 
-    pieces = {"f": f, "J jacfwd": jax.jacfwd(f), "J innermost": j_innermost, "J jacrev": jax.jacrev(f), "J w/o omega": j_partial,
-              "LU + 8 solves": lu8, "inv + 8 matvec": inv8, "step": step}
+    pieces = {"f": f, "J jacfwd": jax.jacfwd(f), "J innermost": j_innermost, "J jacrev": jax.jacrev(f),
+              "J w/o omega": j_partial, "LU + 8 solves": lu8, "inv + 8 matvec": inv8, "step": step}
     N = a.n
 
     def looped(g):

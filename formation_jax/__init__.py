@@ -63,8 +63,15 @@ def _jaxlib_at_least(major, minor):
         return False
 
 
-if _EMITTERS not in os.environ.get("XLA_FLAGS", "") and _jaxlib_at_least(0, 10):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_EMITTERS}=false".strip()
+def _add_xla_flag(name, value):
+    """`name=value` appended to XLA_FLAGS unless XLA_FLAGS names `name` already."""
+    if name not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {name}={value}".strip()
+
+
+_XLA_010 = _jaxlib_at_least(0, 10)
+if _XLA_010:
+    _add_xla_flag(_EMITTERS, "false")
 
 # XLA's CPU runtime runs a compiled program as a sequence of thunks (one per fused loop,
 # dot, custom call, ...), each dispatched at a cost of the order of what a fused loop over
@@ -76,11 +83,8 @@ if _EMITTERS not in os.environ.get("XLA_FLAGS", "") and _jaxlib_at_least(0, 10):
 # --xla_backend_extra_options): a single Design 1 solve ran 10x faster per CPU-s
 # (benchmarks/RESULTS.md, "One compiled function per small loop"). Added unless XLA_FLAGS
 # sets --xla_backend_extra_options already; effective under the same conditions as above.
-_EXTRA = "--xla_backend_extra_options"
 SMALL_LOOP_BYTES = 1_000_000
-if _EXTRA not in os.environ.get("XLA_FLAGS", "") and _jaxlib_at_least(0, 10):
-    os.environ["XLA_FLAGS"] = (
-        f"{os.environ.get('XLA_FLAGS', '')} {_EXTRA}=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}"
-    ).strip()
+if _XLA_010:
+    _add_xla_flag("--xla_backend_extra_options", f"xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}")
 
 __version__ = "0.1.0"

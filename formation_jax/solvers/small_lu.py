@@ -11,7 +11,7 @@ the stage loop, and for one scenario the whole solve, is compiled into one funct
 
 The arithmetic is LAPACK's unblocked getf2 and trsv: the same pivots (the first entry of
 largest magnitude), the same eliminations, the same substitutions, so the results equal
-LAPACK's up to rounding (tests/test_rosenbrock.py). Both are differentiable as written.
+LAPACK's up to rounding (tests/test_small_lu.py). Both are differentiable as written.
 """
 
 from __future__ import annotations
